@@ -600,48 +600,44 @@ def _order_items(items: list[_Item], position: np.ndarray, nearest_seam: bool) -
     return out, position
 
 
-def _nearest_to_tree(ring: np.ndarray, tree) -> tuple[int, float]:
-    """(index of the ring vertex nearest to any point of `tree`, its squared distance); first on ties."""
-    dist, _ = tree.query(ring, k=1)
-    v = int(np.argmin(dist))
-    return v, float(dist[v]) ** 2
+def _nearest_vertices(rings: list[np.ndarray], targets: np.ndarray) -> list[tuple[int, float]]:
+    """Per ring (index of its vertex nearest to any of `targets` (M, 2), that squared distance); first
+    vertex on ties. One STRtree query for all rings, so a layer with many holes costs n log n, not n²."""
+    if not rings:
+        return []
+    tree = shapely.STRtree(shapely.points(targets))
+    vertices = np.concatenate(rings)
+    found, dist = tree.query_nearest(shapely.points(vertices), return_distance=True, all_matches=False)
+    nearest = np.empty(len(vertices))
+    nearest[found[0]] = dist
+    out = []
+    start = 0
+    for ring in rings:
+        v = int(np.argmin(nearest[start : start + len(ring)]))
+        out.append((v, float(nearest[start + v]) ** 2))
+        start += len(ring)
+    return out
 
 
 def _choose_seams(shell: _Shell, previous: np.ndarray, params: RegionParams) -> tuple[list[list[int]], np.ndarray]:
-    """Fixed seam vertex per loop (aligned / rear); returns (per depth, per ring indices, seam points).
-
-    Nearest seams are found with k-d trees, so a layer with many holes costs n log n, not n².
-    """
-    from scipy.spatial import cKDTree
-
+    """Fixed seam vertex per loop (aligned / rear); returns (per depth, per ring indices, seam points)."""
     seams: list[list[int]] = []
-    points: list[np.ndarray] = []
     reach = ALIGNED_SEAM_REACH * params.external_perimeter_width
-    previous_tree = cKDTree(previous) if len(previous) else None
-    anchor_tree = None
+    external = np.zeros((0, 2))
     for depth, rings in enumerate(shell.loops):
-        if depth == 1 and points:
-            anchor_tree = cKDTree(np.array(points[: len(shell.loops[0])]))
-        chosen = []
-        for ring in rings:
-            if params.seam == "rear":
-                v = _rear_vertex(ring)
-            elif depth == 0:
-                v = None
-                if previous_tree is not None:
-                    vi, d2 = _nearest_to_tree(ring, previous_tree)
-                    if d2 <= reach * reach:
-                        v = vi
-                if v is None:
-                    v = _corner_vertex(ring)
-            elif anchor_tree is not None:
-                v = _nearest_to_tree(ring, anchor_tree)[0]
-            else:
-                v = _corner_vertex(ring)
-            chosen.append(v)
-            points.append(ring[v])
+        if params.seam == "rear":
+            chosen = [_rear_vertex(ring) for ring in rings]
+        elif depth == 0:
+            near = _nearest_vertices(rings, previous) if len(previous) else [None] * len(rings)
+            chosen = [hit[0] if hit is not None and hit[1] <= reach * reach else _corner_vertex(ring)
+                      for ring, hit in zip(rings, near)]
+        elif len(external):
+            chosen = [v for v, _ in _nearest_vertices(rings, external)]
+        else:
+            chosen = [_corner_vertex(ring) for ring in rings]
+        if depth == 0:
+            external = np.array([ring[v] for ring, v in zip(rings, chosen)]).reshape(-1, 2)
         seams.append(chosen)
-    external = np.array(points[: len(shell.loops[0])]) if shell.loops else np.zeros((0, 2))
     return seams, external
 
 

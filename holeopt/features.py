@@ -20,9 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from holeopt.graph import connected_components
 from holeopt.mesh import Mesh
 
 FACE, SHARP_EDGE, CORNER = 0, 1, 2
@@ -193,8 +192,7 @@ def closed_loops(edges: np.ndarray, n_vertices: int) -> tuple[np.ndarray, ...]:
     if len(edges) == 0:
         return ()
     degree = np.bincount(edges.reshape(-1), minlength=n_vertices)
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(n_vertices, edges[:, 0], edges[:, 1])
     edge_label = labels[edges[:, 0]]
     bad_component = np.zeros(labels.max() + 1, dtype=bool)
     bad_component[labels[degree > 2]] = True

@@ -47,10 +47,8 @@ class Hole:
 
 from dataclasses import field as _field  # noqa: E402
 
-from scipy.sparse import coo_matrix  # noqa: E402
-from scipy.sparse.csgraph import connected_components  # noqa: E402
-
 from holeopt.features import dihedral_angles  # noqa: E402
+from holeopt.graph import connected_components  # noqa: E402
 from holeopt.mesh import Mesh  # noqa: E402
 
 
@@ -99,8 +97,7 @@ def flat_patches(mesh: Mesh, dihedral: np.ndarray, coplanar_deg: float) -> np.nd
     join = np.isfinite(dihedral) & (dihedral < coplanar_deg)
     a, b = mesh.edge_faces[join, 0], mesh.edge_faces[join, 1]
     n = len(mesh.faces)
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(n, a, b)
     return labels
 
 
@@ -143,8 +140,7 @@ def wall_components(mesh: Mesh, dihedral: np.ndarray, patch_of: np.ndarray, para
     along_b = np.abs(np.einsum("ij,ij->i", direction, patch_direction[pb])) >= cos_tol
     joined = along_a & along_b
     n_patches = patch_of.max() + 1
-    graph = coo_matrix((np.ones(int(joined.sum())), (pa[joined], pb[joined])), shape=(n_patches, n_patches))
-    _, component_of_patch = connected_components(graph, directed=False)
+    _, component_of_patch = connected_components(n_patches, pa[joined], pb[joined])
     in_wall = np.zeros(n_patches, dtype=bool)
     in_wall[pa[joined]] = True
     in_wall[pb[joined]] = True
