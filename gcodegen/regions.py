@@ -58,6 +58,9 @@ infill (internal, solid, bridge, top solid), each kind in nearest-neighbour orde
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -419,15 +422,18 @@ def _uncovered(area: MultiPolygon, cover) -> MultiPolygon:
     return area if cover is None else _multi(area.difference(cover))
 
 
-def _classify(outlines, shells, tops, bottoms, params: RegionParams):
-    """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse."""
+def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0):
+    """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse.
+
+    `shells` are those of layers first, first + 1, ...; `outlines`, `tops` and `bottoms` cover all layers.
+    """
     out = []
     n = len(outlines)
     windows_up = _cover_windows(tops, bottoms, params.top_thickness, up=True)
     windows_down = _cover_windows(tops, bottoms, params.bottom_thickness, up=False)
     above, below = _WindowIntersection(outlines), _WindowIntersection(outlines)
-    for i in range(n):
-        area = shells[i].infill_area
+    for i, shell in enumerate(shells, start=first):
+        area = shell.infill_area
         kinds: dict[str, MultiPolygon] = {}
         if area.is_empty:
             out.append(kinds)
@@ -619,12 +625,13 @@ def _nearest_vertices(rings: list[np.ndarray], targets: np.ndarray) -> list[tupl
     return out
 
 
-def _choose_seams(shell: _Shell, previous: np.ndarray, params: RegionParams) -> tuple[list[list[int]], np.ndarray]:
-    """Fixed seam vertex per loop (aligned / rear); returns (per depth, per ring indices, seam points)."""
+def _choose_seams(loops: list[list[np.ndarray]], previous: np.ndarray, params: RegionParams) -> tuple[list[list[int]], np.ndarray]:
+    """Fixed seam vertex per loop (rings per depth, 0 = external) for aligned / rear seams; returns (per
+    depth, per ring indices, the external loops' seam points (K, 2))."""
     seams: list[list[int]] = []
     reach = ALIGNED_SEAM_REACH * params.external_perimeter_width
     external = np.zeros((0, 2))
-    for depth, rings in enumerate(shell.loops):
+    for depth, rings in enumerate(loops):
         if params.seam == "rear":
             chosen = [_rear_vertex(ring) for ring in rings]
         elif depth == 0:
@@ -670,6 +677,7 @@ def plan_layers(
     heights: np.ndarray,
     params: RegionParams | None = None,
     support_regions: list[BaseGeometry | None] | None = None,
+    jobs: int | None = None,
 ) -> list[LayerPaths]:
     """Extrusion paths of every layer, in print order.
 
@@ -679,6 +687,8 @@ def plan_layers(
         heights: (L,) layer heights, mm (bottom of layer i = tops[i] - heights[i]).
         params: RegionParams (defaults if None).
         support_regions: optional L areas (or None entries) to fill with support lines.
+        jobs: worker processes for the per-layer work (None: `default_jobs()`; 1: none). The
+            result does not depend on it.
 
     Returns:
         L LayerPaths (index, z_top = tops[i], height = heights[i], paths).
@@ -696,24 +706,115 @@ def plan_layers(
     bottoms = tops - heights
 
     outlines = [clean_outline(geom, params) for geom in layer_polygons]
-    shells = [_shell(outlines[i], i, float(heights[i]), params) for i in range(n)]
-    classes = _classify(outlines, shells, tops, bottoms, params)
+    supports = [_multi(support_regions[i]) if support_regions is not None and support_regions[i] is not None else None
+                for i in range(n)]
+    result: list[LayerPaths] = []
+    position = np.zeros(2)
+    previous_seams = np.zeros((0, 2))
+    plan = _PlanInput(outlines, tops, bottoms, heights, supports, params)
+    for i, work in enumerate(_planned_layers(plan, jobs)):  # ordered here while the workers plan on
+        paths, position, previous_seams = _order_layer(i, float(heights[i]), outlines, supports[i], work, params,
+                                                       position, previous_seams)
+        result.append(LayerPaths(index=i, z_top=float(tops[i]), height=float(heights[i]), paths=paths))
+    return result
+
+
+# ----------------------------------------------------------------------------- layers in parallel
+
+
+#: layers are planned in chunks of at least this many layers (at most PLAN_CHUNKS chunks); the chunk
+#: boundaries depend only on the layer count, so the G-code is the same whatever the number of jobs
+MIN_CHUNK_LAYERS = 16
+PLAN_CHUNKS = 8
+
+
+@dataclass
+class _PlanInput:
+    """What every chunk of layers is planned from (inherited by forked workers, never pickled)."""
+
+    outlines: list[MultiPolygon]  # L cleaned slices
+    tops: np.ndarray  # (L,) mm
+    bottoms: np.ndarray  # (L,) mm
+    heights: np.ndarray  # (L,) mm
+    supports: list[MultiPolygon | None]  # L support areas
+    params: RegionParams
+
+
+@dataclass
+class _LayerWork:
+    """A layer's paths before ordering: perimeter loops (per depth), infill and support lines."""
+
+    loops: list[list[np.ndarray]]
+    widths: tuple[float, float, float, float]
+    fills: list[_Item]
+    support_lines: list[np.ndarray]
+
+
+def default_jobs() -> int:
+    """Worker processes for the planner: $STL2GCODE_JOBS, else the CPUs this process may use."""
+    env = os.environ.get("STL2GCODE_JOBS", "").strip()
+    if env:
+        try:
+            jobs = int(env)
+        except ValueError:
+            raise UserError(f"STL2GCODE_JOBS={env!r}: give a whole number of worker processes (1 = no workers)") from None
+        if jobs < 1:
+            raise UserError(f"STL2GCODE_JOBS={env}: give at least 1")
+        return jobs
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def layer_chunks(n: int) -> list[tuple[int, int]]:
+    """[lo, hi) layer ranges planned as one unit: PLAN_CHUNKS of them, each at least MIN_CHUNK_LAYERS."""
+    size = max(MIN_CHUNK_LAYERS, -(-n // PLAN_CHUNKS))
+    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
+
+
+_PLAN_INPUT: _PlanInput | None = None  # set for the forked workers of _planned_layers
+
+
+def _planned_layers(plan: _PlanInput, jobs: int | None) -> Iterator[_LayerWork]:
+    """Every layer's _LayerWork in layer order, planned chunk by chunk in `jobs` forked processes
+    (1: in this process)."""
+    global _PLAN_INPUT
+    chunks = layer_chunks(len(plan.outlines))
+    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    jobs = min(jobs, len(chunks))
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        for lo, hi in chunks:
+            yield from _plan_chunk(plan, lo, hi)
+        return
+    _PLAN_INPUT = plan
+    try:
+        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+            for part in pool.imap(_plan_chunk_forked, chunks, chunksize=1):
+                yield from part
+    finally:
+        _PLAN_INPUT = None
+
+
+def _plan_chunk_forked(chunk: tuple[int, int]) -> list[_LayerWork]:
+    return _plan_chunk(_PLAN_INPUT, *chunk)
+
+
+def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
+    """Perimeters, skin classification, infill and support lines of layers lo..hi-1."""
+    params = plan.params
+    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params) for i in range(lo, hi)]
+    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=lo)
     patterns = {
         "sparse": make_pattern(params.infill_pattern, params.infill_angle, connect=params.connect_infill),
         "solid": Rectilinear(angle=params.infill_angle, alternate=True, connect=params.connect_infill),
     }
-
-    result: list[LayerPaths] = []
-    position = np.zeros(2)
-    previous_seams = np.zeros((0, 2))
-    for i in range(n):
-        support = _multi(support_regions[i]) if support_regions is not None and support_regions[i] is not None else None
-        paths, position, previous_seams = _plan_layer(
-            i, float(tops[i]), float(heights[i]), outlines, shells[i], classes[i], support, patterns, params,
-            position, previous_seams,
-        )
-        result.append(LayerPaths(index=i, z_top=float(tops[i]), height=float(heights[i]), paths=paths))
-    return result
+    out = []
+    for i, shell, kinds in zip(range(lo, hi), shells, classes):
+        height = float(plan.heights[i])
+        z_mid = float(plan.tops[i]) - height / 2.0
+        fills = _infill_items(i, z_mid, height, shell, kinds, patterns, params)
+        support = plan.supports[i]
+        lines = [] if support is None else _support_lines(support, plan.outlines[i], i, z_mid, shell.widths[1], params)
+        out.append(_LayerWork(loops=shell.loops, widths=shell.widths, fills=fills, support_lines=lines))
+    return out
 
 
 def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: dict, patterns: dict,
@@ -756,10 +857,9 @@ def _drop_short_steps(line: np.ndarray, tol: float = MIN_STEP) -> np.ndarray:
     return out
 
 
-def _plan_layer(index, z_top, height, outlines, shell, classes, support, patterns, params, position, previous_seams):
+def _order_layer(index, height, outlines, support, work: _LayerWork, params, position, previous_seams):
     """Paths of one layer in print order; returns (paths, nozzle position after, seam points)."""
-    z_mid = z_top - height / 2.0
-    ext_w, per_w, _, _ = shell.widths
+    ext_w, per_w, _, _ = work.widths
     paths: list[Path] = []
 
     if index == 0:
@@ -770,9 +870,9 @@ def _plan_layer(index, z_top, height, outlines, shell, classes, support, pattern
                 paths.append(Path(kind=kind, points=pts, closed=True, width=params.first_layer_width))
                 position = pts[0]
 
-    if support is not None:
-        lines = _support_lines(support, outlines[index], index, z_mid, per_w, params)
-        ordered, position = _order_items([_Item("support", line, False, per_w) for line in lines], position, False)
+    if work.support_lines:
+        ordered, position = _order_items([_Item("support", line, False, per_w) for line in work.support_lines],
+                                         position, False)
         paths.extend(ordered)
 
     islands = list(outlines[index].geoms)
@@ -781,15 +881,15 @@ def _plan_layer(index, z_top, height, outlines, shell, classes, support, pattern
 
     seams = None
     if params.seam != "nearest":
-        seams, previous_seams = _choose_seams(shell, previous_seams, params)
+        seams, previous_seams = _choose_seams(work.loops, previous_seams, params)
     loops: list[_Item] = []
     depths: list[int] = []
-    for depth, rings in enumerate(shell.loops):
+    for depth, rings in enumerate(work.loops):
         kind, width = ("external_perimeter", ext_w) if depth == 0 else ("perimeter", per_w)
         for r, ring in enumerate(rings):
             loops.append(_Item(kind, ring, True, width, None if seams is None else seams[depth][r]))
             depths.append(depth)
-    fills = _infill_items(index, z_mid, height, shell, classes, patterns, params)
+    fills = work.fills
 
     # each path belongs to the island holding its first point (loops) or first segment's middle (lines)
     reps = [it.points[0] for it in loops] + [0.5 * (it.points[0] + it.points[1]) for it in fills]

@@ -433,3 +433,55 @@ def test_random_outlines_keep_paths_inside():
                     assert d.min() > W / 2 - RegionParams().resolution - 1e-3
 
     check()
+
+
+def _same_paths(a, b):
+    assert len(a) == len(b)
+    for la, lb in zip(a, b):
+        assert [(p.kind, p.closed, p.width) for p in la.paths] == [(p.kind, p.closed, p.width) for p in lb.paths]
+        for pa, pb in zip(la.paths, lb.paths):
+            assert np.array_equal(pa.points, pb.points)
+
+
+def test_worker_processes_do_not_change_the_paths():
+    # 61 layers → 4 chunks of 16; supports and a brim exercise every per-layer step in the workers
+    polys, tops, heights = stepped_part()
+    support = [mp(box(-12, 0, -2, 10))] * len(polys)
+    params = RegionParams(brim_width=2.0)
+    one = plan_layers(polys, tops, heights, params, support_regions=support, jobs=1)
+    _same_paths(one, plan_layers(polys, tops, heights, params, support_regions=support, jobs=2))
+    _same_paths(one, plan_layers(polys, tops, heights, params, support_regions=support, jobs=3))
+    assert any(p.kind == "support" for p in one[40].paths)
+
+
+def test_skins_do_not_depend_on_chunk_boundaries(monkeypatch):
+    # the skin over the step at z = 6 (layer 30, a chunk edge when chunks are 15 layers) is the same
+    # whether its covering layers are planned in the same chunk or in the next one
+    import gcodegen.regions as regions
+
+    polys, tops, heights = stepped_part()
+    params = RegionParams(top_thickness=0.8, bottom_thickness=0.6)
+    whole = plan_layers(polys, tops, heights, params, jobs=1)
+    for size in (5, 15):
+        monkeypatch.setattr(regions, "MIN_CHUNK_LAYERS", size)
+        monkeypatch.setattr(regions, "PLAN_CHUNKS", 100)
+        assert len(regions.layer_chunks(len(polys))) == -(-len(polys) // size)
+        chunked = plan_layers(polys, tops, heights, params, jobs=1)
+        for la, lb in zip(whole, chunked):
+            for kind in ("top_solid_infill", "solid_infill", "bridge_infill", "internal_infill"):
+                length_a = sum(total_length([p.points]) for p in paths_of(la, kind))
+                length_b = sum(total_length([p.points]) for p in paths_of(lb, kind))
+                assert abs(length_a - length_b) <= 1e-6 * max(1.0, length_a), (la.index, kind)
+
+
+def test_jobs_from_the_environment(monkeypatch):
+    from gcodegen.regions import default_jobs
+
+    monkeypatch.setenv("STL2GCODE_JOBS", "3")
+    assert default_jobs() == 3
+    for bad in ("two", "0"):
+        monkeypatch.setenv("STL2GCODE_JOBS", bad)
+        with pytest.raises(UserError, match="STL2GCODE_JOBS"):
+            default_jobs()
+    monkeypatch.delenv("STL2GCODE_JOBS")
+    assert default_jobs() >= 1
