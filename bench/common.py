@@ -186,7 +186,15 @@ def median(values):
 
 
 def stl2gcode_exe() -> str:
-    """Our CLI: the `stl2gcode` script beside this interpreter (the venv), else on PATH."""
+    """Our CLI: the `stl2gcode` script beside this interpreter (the venv), else on PATH.
+
+    Our modules are byte-compiled first, as a (non-editable) pip install would have done: with
+    PYTHONDONTWRITEBYTECODE set, an editable install compiles them again in every command.
+    """
+    import compileall
+
+    for package in ("holeopt", "gcodegen", "plugin", "twin"):
+        compileall.compile_dir(os.path.join(ROOT, package), quiet=1)
     here = os.path.join(os.path.dirname(sys.executable), "stl2gcode")
     if os.path.exists(here):
         return here

@@ -679,7 +679,20 @@ def plan_layers(
     support_regions: list[BaseGeometry | None] | None = None,
     jobs: int | None = None,
 ) -> list[LayerPaths]:
-    """Extrusion paths of every layer, in print order.
+    """Extrusion paths of every layer, in print order: `list(iter_layers(...))`."""
+    return list(iter_layers(layer_polygons, tops, heights, params, support_regions, jobs))
+
+
+def iter_layers(
+    layer_polygons: list[BaseGeometry],
+    tops: np.ndarray,
+    heights: np.ndarray,
+    params: RegionParams | None = None,
+    support_regions: list[BaseGeometry | None] | None = None,
+    jobs: int | None = None,
+) -> Iterator[LayerPaths]:
+    """Extrusion paths of every layer, in print order, each layer as soon as it is ready (so the
+    caller can render layer i while the workers plan later layers).
 
     Args:
         layer_polygons: L slices (MultiPolygon, mm, oriented part frame), one per layer.
@@ -691,7 +704,8 @@ def plan_layers(
             result does not depend on it.
 
     Returns:
-        L LayerPaths (index, z_top = tops[i], height = heights[i], paths).
+        an iterator of L LayerPaths (index, z_top = tops[i], height = heights[i], paths). The
+        arguments are checked at once (UserError), before the first layer is asked for.
     """
     params = params or RegionParams()
     tops = np.asarray(tops, dtype=np.float64).reshape(-1)
@@ -703,20 +717,21 @@ def plan_layers(
         raise UserError(f"{len(support_regions)} support regions for {n} layers; give one (or None) per layer")
     if n and (np.any(heights <= 0) or np.any(np.diff(tops) <= 0)):
         raise UserError("layer table: heights must be > 0 and tops increasing")
-    bottoms = tops - heights
-
+    jobs = default_jobs() if jobs is None else max(1, int(jobs))
     outlines = [clean_outline(geom, params) for geom in layer_polygons]
     supports = [_multi(support_regions[i]) if support_regions is not None and support_regions[i] is not None else None
                 for i in range(n)]
-    result: list[LayerPaths] = []
+    return _ordered_layers(_PlanInput(outlines, tops, tops - heights, heights, supports, params), jobs)
+
+
+def _ordered_layers(plan: _PlanInput, jobs: int) -> Iterator[LayerPaths]:
     position = np.zeros(2)
     previous_seams = np.zeros((0, 2))
-    plan = _PlanInput(outlines, tops, bottoms, heights, supports, params)
     for i, work in enumerate(_planned_layers(plan, jobs)):  # ordered here while the workers plan on
-        paths, position, previous_seams = _order_layer(i, float(heights[i]), outlines, supports[i], work, params,
+        height = float(plan.heights[i])
+        paths, position, previous_seams = _order_layer(i, height, plan.outlines, plan.supports[i], work, plan.params,
                                                        position, previous_seams)
-        result.append(LayerPaths(index=i, z_top=float(tops[i]), height=float(heights[i]), paths=paths))
-    return result
+        yield LayerPaths(index=i, z_top=float(plan.tops[i]), height=height, paths=paths)
 
 
 # ----------------------------------------------------------------------------- layers in parallel
@@ -773,12 +788,11 @@ def layer_chunks(n: int) -> list[tuple[int, int]]:
 _PLAN_INPUT: _PlanInput | None = None  # set for the forked workers of _planned_layers
 
 
-def _planned_layers(plan: _PlanInput, jobs: int | None) -> Iterator[_LayerWork]:
+def _planned_layers(plan: _PlanInput, jobs: int) -> Iterator[_LayerWork]:
     """Every layer's _LayerWork in layer order, planned chunk by chunk in `jobs` forked processes
     (1: in this process)."""
     global _PLAN_INPUT
     chunks = layer_chunks(len(plan.outlines))
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
     jobs = min(jobs, len(chunks))
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         for lo, hi in chunks:
