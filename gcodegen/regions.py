@@ -58,8 +58,6 @@ infill (internal, solid, bridge, top solid), each kind in nearest-neighbour orde
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -70,6 +68,7 @@ from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from gcodegen.infill import PATTERNS, Rectilinear, make_pattern
+from gcodegen.parallel import default_jobs, imap_chunks, layer_chunks
 from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons
 from gcodegen.toolpath import LayerPaths, Path
 from holeopt.errors import UserError
@@ -737,12 +736,6 @@ def _ordered_layers(plan: _PlanInput, jobs: int) -> Iterator[LayerPaths]:
 # ----------------------------------------------------------------------------- layers in parallel
 
 
-#: layers are planned in chunks of at least this many layers (at most PLAN_CHUNKS chunks); the chunk
-#: boundaries depend only on the layer count, so the G-code is the same whatever the number of jobs
-MIN_CHUNK_LAYERS = 16
-PLAN_CHUNKS = 8
-
-
 @dataclass
 class _PlanInput:
     """What every chunk of layers is planned from (inherited by forked workers, never pickled)."""
@@ -765,50 +758,10 @@ class _LayerWork:
     support_lines: list[np.ndarray]
 
 
-def default_jobs() -> int:
-    """Worker processes for the planner: $STL2GCODE_JOBS, else the CPUs this process may use."""
-    env = os.environ.get("STL2GCODE_JOBS", "").strip()
-    if env:
-        try:
-            jobs = int(env)
-        except ValueError:
-            raise UserError(f"STL2GCODE_JOBS={env!r}: give a whole number of worker processes (1 = no workers)") from None
-        if jobs < 1:
-            raise UserError(f"STL2GCODE_JOBS={env}: give at least 1")
-        return jobs
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-def layer_chunks(n: int) -> list[tuple[int, int]]:
-    """[lo, hi) layer ranges planned as one unit: PLAN_CHUNKS of them, each at least MIN_CHUNK_LAYERS."""
-    size = max(MIN_CHUNK_LAYERS, -(-n // PLAN_CHUNKS))
-    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
-
-
-_PLAN_INPUT: _PlanInput | None = None  # set for the forked workers of _planned_layers
-
-
 def _planned_layers(plan: _PlanInput, jobs: int) -> Iterator[_LayerWork]:
-    """Every layer's _LayerWork in layer order, planned chunk by chunk in `jobs` forked processes
-    (1: in this process)."""
-    global _PLAN_INPUT
-    chunks = layer_chunks(len(plan.outlines))
-    jobs = min(jobs, len(chunks))
-    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
-        for lo, hi in chunks:
-            yield from _plan_chunk(plan, lo, hi)
-        return
-    _PLAN_INPUT = plan
-    try:
-        with multiprocessing.get_context("fork").Pool(jobs) as pool:
-            for part in pool.imap(_plan_chunk_forked, chunks, chunksize=1):
-                yield from part
-    finally:
-        _PLAN_INPUT = None
-
-
-def _plan_chunk_forked(chunk: tuple[int, int]) -> list[_LayerWork]:
-    return _plan_chunk(_PLAN_INPUT, *chunk)
+    """Every layer's _LayerWork in layer order, planned chunk by chunk in `jobs` forked processes."""
+    for part in imap_chunks(_plan_chunk, plan, layer_chunks(len(plan.outlines)), jobs):
+        yield from part
 
 
 def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:

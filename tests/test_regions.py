@@ -457,15 +457,15 @@ def test_worker_processes_do_not_change_the_paths():
 def test_skins_do_not_depend_on_chunk_boundaries(monkeypatch):
     # the skin over the step at z = 6 (layer 30, a chunk edge when chunks are 15 layers) is the same
     # whether its covering layers are planned in the same chunk or in the next one
-    import gcodegen.regions as regions
+    import gcodegen.parallel as parallel
 
     polys, tops, heights = stepped_part()
     params = RegionParams(top_thickness=0.8, bottom_thickness=0.6)
     whole = plan_layers(polys, tops, heights, params, jobs=1)
     for size in (5, 15):
-        monkeypatch.setattr(regions, "MIN_CHUNK_LAYERS", size)
-        monkeypatch.setattr(regions, "PLAN_CHUNKS", 100)
-        assert len(regions.layer_chunks(len(polys))) == -(-len(polys) // size)
+        monkeypatch.setattr(parallel, "MIN_CHUNK_LAYERS", size)
+        monkeypatch.setattr(parallel, "PLAN_CHUNKS", 100)
+        assert len(parallel.layer_chunks(len(polys))) == -(-len(polys) // size)
         chunked = plan_layers(polys, tops, heights, params, jobs=1)
         for la, lb in zip(whole, chunked):
             for kind in ("top_solid_infill", "solid_infill", "bridge_infill", "internal_infill"):
@@ -475,7 +475,7 @@ def test_skins_do_not_depend_on_chunk_boundaries(monkeypatch):
 
 
 def test_jobs_from_the_environment(monkeypatch):
-    from gcodegen.regions import default_jobs
+    from gcodegen.parallel import default_jobs
 
     monkeypatch.setenv("STL2GCODE_JOBS", "3")
     assert default_jobs() == 3

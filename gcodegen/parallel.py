@@ -1,0 +1,77 @@
+"""Per-layer work in chunks of layers, in forked worker processes.
+
+The chunk boundaries depend only on the layer count (`layer_chunks`), never on the number of
+workers, and every chunk is computed by the same function whether in a worker or in this process,
+so the output is byte-identical for any number of jobs. Workers are forked, so they inherit the
+(large, read-only) input instead of receiving it pickled; only each chunk's result is pickled back.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from holeopt.errors import UserError
+
+#: layers go in chunks of at least this many layers, and at most PLAN_CHUNKS chunks
+MIN_CHUNK_LAYERS = 16
+PLAN_CHUNKS = 8
+
+_SHARED: tuple[Callable, Any] | None = None  # (function, input) of the running imap_chunks, for forked workers
+
+
+def default_jobs() -> int:
+    """Worker processes: $STL2GCODE_JOBS, else the CPUs this process may use."""
+    env = os.environ.get("STL2GCODE_JOBS", "").strip()
+    if env:
+        try:
+            jobs = int(env)
+        except ValueError:
+            raise UserError(f"STL2GCODE_JOBS={env!r}: give a whole number of worker processes (1 = no workers)") from None
+        if jobs < 1:
+            raise UserError(f"STL2GCODE_JOBS={env}: give at least 1")
+        return jobs
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def layer_chunks(n: int) -> list[tuple[int, int]]:
+    """[lo, hi) ranges of n layers: PLAN_CHUNKS of them, each at least MIN_CHUNK_LAYERS long."""
+    size = max(MIN_CHUNK_LAYERS, -(-n // PLAN_CHUNKS))
+    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
+
+
+def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Sequence[tuple[int, int]],
+                jobs: int) -> Iterator[Any]:
+    """func(shared, lo, hi) for each chunk, yielded in chunk order as soon as each is done.
+
+    With jobs > 1 (and fork available) the chunks run in min(jobs, len(chunks)) forked processes
+    while the caller consumes the results; otherwise one after the other in this process.
+    """
+    global _SHARED
+    jobs = min(int(jobs), len(chunks))
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        for lo, hi in chunks:
+            yield func(shared, lo, hi)
+        return
+    if _SHARED is not None:  # nested use: the inner work runs here
+        for lo, hi in chunks:
+            yield func(shared, lo, hi)
+        return
+    _SHARED = (func, shared)
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+    try:
+        yield from pool.map(_run_chunk, chunks)
+    except BrokenProcessPool:
+        raise UserError("a worker process died (out of memory?); try STL2GCODE_JOBS=1") from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)  # on an error: no more chunks started
+        _SHARED = None
+
+
+def _run_chunk(chunk: tuple[int, int]) -> Any:
+    func, shared = _SHARED
+    return func(shared, *chunk)
