@@ -5,6 +5,8 @@ A firmware-like motion planner over the whole move list:
 1. `_parse` walks the text once (the only per-line Python loop) and turns it into arrays: machine
    position after every move, requested feed, which limit set and ;TYPE:/layer it belongs to, where
    the planner must stop (G4, M109, M400, ...), and a short list of timed events (dwell, heaters).
+   Given GcodeItems instead of text (what our writer produces), it takes each MoveBlock's numbers
+   as they are, vectorised, and walks only the text between the blocks.
 2. `_kinematics` computes, vectorised over all moves, each move's length, cruise speed (feed capped
    per axis), acceleration (print / retract / travel, lowered so no axis exceeds its maximum) and the
    largest speed allowed at its start junction (classic jerk as Marlin and PrusaSlicer compute it,
@@ -31,7 +33,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field, fields, replace
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -41,6 +43,8 @@ __all__ = [
     "EstimateError",
     "MachineLimits",
     "Estimate",
+    "MoveBlock",
+    "GcodeItems",
     "estimate_gcode",
     "estimate_file",
     "format_duration",
@@ -370,6 +374,114 @@ def _split_lines(text_or_lines) -> Iterable[str]:
     return text_or_lines
 
 
+@dataclass(frozen=True, eq=False)
+class MoveBlock:
+    """`lines` consecutive ``G1 X.. Y.. E..`` lines (no Z word; an F word on the first line only)
+    given as the numbers their text reads as, so the estimator need not parse them.
+
+    Attributes:
+        targets: (lines, 4) float64 X, Y, Z, E of each line, mm: X, Y and E exactly the floats of
+            the line's words (logical coordinates; E absolute or relative, as the file's M82 / M83
+            has it), Z the current logical Z (constant: the lines carry no Z word).
+        feed: the F of the lines, mm/min: the first line's F word, else the one in force.
+        sets_feed: the first line carries that F word.
+        lines: number of G-code lines (= len(targets)).
+        text: the lines themselves, each '\\n'-terminated (read instead of the numbers when the
+            file is in relative XYZ (G91) or inch (G20) mode there).
+    """
+
+    targets: np.ndarray
+    feed: float
+    sets_feed: bool
+    lines: int
+    text: str
+
+
+class GcodeItems(tuple):
+    """A G-code program in print order as text chunks (str, whole lines) and MoveBlocks.
+
+    estimate_gcode reads the chunks line by line and takes each block's numbers as they are;
+    the estimate is the one of the text (`text()`).
+    """
+
+    __slots__ = ()
+
+    def text(self) -> str:
+        """The G-code text the items stand for."""
+        return "".join(item.text if isinstance(item, MoveBlock) else item for item in self)
+
+
+def _item_lines(items: GcodeItems, as_text: list) -> Iterator[tuple[int, str | MoveBlock]]:
+    """(0-based line number, line) of a GcodeItems, a MoveBlock as one entry spanning its lines.
+
+    When the parser appends the block it was just given to `as_text` (a state its numbers do not
+    stand for), the block's text lines follow instead.
+    """
+    n = 0
+    for item in items:
+        if item.__class__ is MoveBlock:
+            yield n, item
+            if not as_text:
+                n += item.lines
+                continue
+            as_text.clear()
+            item = item.text
+        for raw in item.splitlines():
+            yield n, raw
+            n += 1
+
+
+def _block_records(block: MoveBlock, pos: list[float], off: list[float], rel_e: bool, line_no: int, state: tuple) -> np.ndarray:
+    """Move records (m, 13) of the lines of `block` that the per-line loop keeps, as it makes them.
+
+    X, Y, Z, E are machine coordinates (word + G92 offset `off`; relative E summed line by line
+    from `pos`, the (4,) machine position before the block); a line that moves nothing (all four
+    equal to the previous ones) is dropped. `state` = (F mm/s, limit id, type id, ;LAYER_CHANGE
+    count, ;LAYER: count, stop, wiping, flush): stop and flush go to the first record only.
+    Absolute XYZ (G90) in mm (G21) only.
+    """
+    k = len(block.targets)
+    rec = np.empty((k, 13))
+    if not k:
+        return rec
+    m = rec[:, :4]
+    np.add(block.targets, off, out=m)
+    if rel_e:  # pos[3] + word, line after line
+        e = block.targets[:, 3].copy()
+        e[0] += pos[3]
+        np.cumsum(e, out=m[:, 3])
+    if (m[:, 2] != pos[2]).any():
+        raise EstimateError(f"line {line_no + 1}: a move block's Z {block.targets[0, 2]} is not the current Z")
+    feed, lim_id, type_id, n_lc, n_cura, stop, wiping, flush = state
+    rec[:, _M_F:] = (feed, lim_id, type_id, n_lc, n_cura, 0.0, wiping, 0.0, 0.0)
+    rows = np.arange(k)
+    dup = (m[1:] == m[:-1]).all(axis=1)  # line i + 1 moves nothing
+    if m[0].tolist() == pos or dup.any():
+        rows = np.flatnonzero(~np.concatenate(([m[0].tolist() == pos], dup)))
+        rec = rec[rows]
+    rec[:, _M_LINE] = rows + line_no
+    if len(rec):
+        rec[0, _M_STOP] = stop
+        rec[0, _M_FLUSH] = flush
+    return rec
+
+
+def _interleave(recs: list[tuple], blocks: list[tuple[int, np.ndarray]]) -> np.ndarray:
+    """(N, 13) move records: the per-line ones (`recs`) with each block's records placed before
+    the per-line record they were followed by (blocks: (len(recs) at the time, (m, 13) records))."""
+    rec = np.array(recs, dtype=np.float64).reshape(-1, 13)
+    if not blocks:
+        return rec
+    pieces = []
+    done = 0
+    for cut, block_rec in blocks:
+        pieces.append(rec[done:cut])
+        pieces.append(block_rec)
+        done = cut
+    pieces.append(rec[done:])
+    return np.concatenate(pieces)
+
+
 def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _Parsed:  # noqa: C901
     prusa = planner == "prusaslicer"
     klipper = flavor == "klipper" and not prusa  # PrusaSlicer reads every flavour the Marlin way
@@ -399,6 +511,9 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
     warnings: list[str] = []
     recs: list[tuple] = []
     append = recs.append
+    blocks: list[tuple[int, np.ndarray]] = []  # (len(recs) before it, records) of each MoveBlock
+    n_blk = 0  # records from MoveBlocks so far: the records are len(recs) + n_blk
+    as_text: list = []
     saved_pos = None
     tool = 0
 
@@ -407,7 +522,32 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
             return f"E{int(words[key])}"
         return f"E{tool}"
 
-    for line_no, raw in enumerate(_split_lines(text_or_lines)):
+    if isinstance(text_or_lines, GcodeItems):
+        source = _item_lines(text_or_lines, as_text)
+    else:
+        source = enumerate(_split_lines(text_or_lines))
+    move_block = MoveBlock
+    for line_no, raw in source:
+        if raw.__class__ is move_block:
+            if rel_xyz or scale != 1.0:  # G91 / G20: its numbers are not what its words mean here
+                as_text.append(raw)
+                continue
+            if raw.sets_feed:
+                feed = raw.feed * feed_mult / 60.0
+            next_lim = len(limit_rows) if lim_dirty else lim_id  # the limit row a record would get
+            state = (feed, next_lim, type_id, n_lc, n_cura, stop, wiping, flush)
+            moves = _block_records(raw, pos, off, rel_e, line_no, state)
+            if len(moves):
+                if lim_dirty:
+                    limit_rows.append(list(lim))
+                    lim_id = len(limit_rows) - 1
+                    lim_dirty = False
+                blocks.append((len(recs), moves))
+                n_blk += len(moves)
+                stop = 0.0
+                flush = 0.0
+                pos = moves[-1, :4].tolist()
+            continue
         semi = raw.find(";")
         if semi >= 0:
             comment = raw[semi + 1 :]
@@ -566,7 +706,7 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
         if cu == "G4":
             words = _words(code)
             seconds = words.get("P", 0.0) / 1000.0 + words.get("S", 0.0)
-            events.append((len(recs), "dwell", "", seconds, "", type_id, n_lc, n_cura))
+            events.append((len(recs) + n_blk, "dwell", "", seconds, "", type_id, n_lc, n_cura))
             stop = 1.0
             continue
         if cu in ("M104", "M109", "M140", "M190"):
@@ -583,7 +723,7 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
                     target, mode = None, "heat"
                 else:
                     continue
-            events.append((len(recs), "wait" if wait else "set", heater, target, mode, type_id, n_lc, n_cura))
+            events.append((len(recs) + n_blk, "wait" if wait else "set", heater, target, mode, type_id, n_lc, n_cura))
             if wait:
                 stop = 1.0
             continue
@@ -638,7 +778,7 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
                 continue
             limits_from_gcode = True
             lim_dirty = True
-            if prusa and accel_caps is None and not recs:
+            if prusa and accel_caps is None and not recs and not n_blk:
                 # the header's M204 is PrusaSlicer's machine_max_acceleration_* (set_acceleration clamps to it)
                 accel_caps = (words.get("P", words.get("S", 0.0)), words.get("R", 0.0), words.get("T", 0.0))
             caps = accel_caps if prusa and accel_caps is not None else (0.0, 0.0, 0.0)
@@ -724,16 +864,16 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
             heater = "BED" if "bed" in name else (f"E{name[8:]}" if name.startswith("extruder") and name[8:].isdigit() else "E0")
             try:
                 if cu == "SET_HEATER_TEMPERATURE":
-                    events.append((len(recs), "set", heater, float(args.get("TARGET", 0.0)), "", type_id, n_lc, n_cura))
+                    events.append((len(recs) + n_blk, "set", heater, float(args.get("TARGET", 0.0)), "", type_id, n_lc, n_cura))
                 elif "MINIMUM" in args:
-                    events.append((len(recs), "wait", heater, float(args["MINIMUM"]), "heat", type_id, n_lc, n_cura))
+                    events.append((len(recs) + n_blk, "wait", heater, float(args["MINIMUM"]), "heat", type_id, n_lc, n_cura))
                     stop = 1.0
             except ValueError:
                 warnings.append(f"line {line_no + 1}: ignored unreadable {code.strip()!r}")
             continue
         # anything else (M106, M107, M84, M73, G29, macros...) takes no modelled time
 
-    rec = np.array(recs, dtype=np.float64).reshape(-1, 13)
+    rec = _interleave(recs, blocks)
     start = np.zeros(4)
     return _Parsed(
         rec=rec,
@@ -817,37 +957,43 @@ KIND_NAMES = ("extrude", "travel", "retract", "wipe")
 
 def _kinematics(p: _Parsed, flavor: str, planner: str) -> tuple[_Blocks, np.ndarray]:
     """Per-move speeds, accelerations and junction limits. Returns the blocks and the indices of
-    the kept records (records that move nothing are dropped)."""
+    the kept records (records that move nothing are dropped).
+
+    Per-axis quantities are (4, N) arrays, one contiguous row per axis (X, Y, Z, E)."""
     rec = p.rec
     pts = np.vstack([p.start[None, :], rec[:, :4]])
     delta_all = np.diff(pts, axis=0)
     lxyz_all = np.sqrt(np.einsum("ij,ij->i", delta_all[:, :3], delta_all[:, :3]))
     length_all = np.where(lxyz_all > 0, lxyz_all, np.abs(delta_all[:, 3]))
     keep = np.flatnonzero(length_all > 0)
-    # a stop / flush requested before a dropped record applies to the next kept one
-    stop_cs = np.concatenate([[0.0], np.cumsum(rec[:, _M_STOP])])
-    flush_cs = np.concatenate([[0.0], np.cumsum(rec[:, _M_FLUSH])])
-    prev_keep = np.concatenate([[-1], keep[:-1]])
-    stop = (stop_cs[keep + 1] - stop_cs[prev_keep + 1]) > 0
-    flush = (flush_cs[keep + 1] - flush_cs[prev_keep + 1]) > 0
+    if len(keep) == len(rec):  # (what the parser gives: it drops moves that go nowhere)
+        kept, d, lxyz, L = rec, delta_all, lxyz_all, length_all
+        stop = rec[:, _M_STOP] > 0
+        flush = rec[:, _M_FLUSH] > 0
+    else:
+        kept, d, lxyz, L = rec[keep], delta_all[keep], lxyz_all[keep], length_all[keep]
+        # a stop / flush requested before a dropped record applies to the next kept one
+        stop_cs = np.concatenate([[0.0], np.cumsum(rec[:, _M_STOP])])
+        flush_cs = np.concatenate([[0.0], np.cumsum(rec[:, _M_FLUSH])])
+        prev_keep = np.concatenate([[-1], keep[:-1]])
+        stop = (stop_cs[keep + 1] - stop_cs[prev_keep + 1]) > 0
+        flush = (flush_cs[keep + 1] - flush_cs[prev_keep + 1]) > 0
 
-    d = delta_all[keep]
-    lxyz = lxyz_all[keep]
-    L = length_all[keep]
     n = len(keep)
-    lim = p.limit_rows[rec[keep, _M_LIM].astype(np.intp)]
-    maxf = lim[:, _L_FEED]
-    maxa = lim[:, _L_ACC]
-    jerk = lim[:, _L_JERK]
-    de = d[:, 3]
-    xy_moves = (d[:, 0] != 0) | (d[:, 1] != 0)
+    lim = _move_limits(p.limit_rows, kept[:, _M_LIM])
+    maxf = lim[:, _L_FEED].T  # (4, N)
+    maxa = lim[:, _L_ACC].T
+    jerk = lim[:, _L_JERK].T
+    d4 = np.ascontiguousarray(d.T)
+    de = d4[3]
+    xy_moves = (d4[0] != 0) | (d4[1] != 0)
     xyz_moves = lxyz > 0
-    wipe = rec[keep, _M_WIPE] > 0
+    wipe = kept[:, _M_WIPE] > 0
 
     # move kinds (reporting) and the acceleration each one gets
     kind = np.zeros(n, dtype=np.int8)
     if planner == "prusaslicer":
-        travel = ((de < 0) & xyz_moves) | ((de > 0) & ~xy_moves & (d[:, 2] != 0)) | ((de == 0) & xyz_moves)
+        travel = ((de < 0) & xyz_moves) | ((de > 0) & ~xy_moves & (d4[2] != 0)) | ((de == 0) & xyz_moves)
         travel &= ~wipe
         kind[travel] = 1
         kind[~xyz_moves] = 2
@@ -863,41 +1009,44 @@ def _kinematics(p: _Parsed, flavor: str, planner: str) -> tuple[_Blocks, np.ndar
             acc = np.where(de == 0, lim[:, _L_TRAVEL], np.where(~xyz_moves, lim[:, _L_RETRACT], lim[:, _L_PRINT]))
 
     # requested speed, minimum feedrates
-    feed = rec[keep, _M_F]
+    feed = kept[:, _M_F]
     feed = np.where(de == 0, np.maximum(feed, lim[:, _L_MINT]), np.maximum(feed, lim[:, _L_MINF]))
-    ratio = np.abs(d) / L[:, None]  # per-axis share of the path length
+    ratio = np.abs(d4) / L  # (4, N) per-axis share of the path length
     with np.errstate(divide="ignore", invalid="ignore"):
         if flavor == "klipper" and planner != "prusaslicer":
-            cruise = np.minimum(feed, np.where(maxf[:, 0] > 0, maxf[:, 0], np.inf))
-            zr = ratio[:, 2]
-            cruise = np.where((zr > 0) & (maxf[:, 2] > 0), np.minimum(cruise, maxf[:, 2] / zr), cruise)
-            acc = np.where((zr > 0) & (maxa[:, 2] > 0), np.minimum(acc, maxa[:, 2] / zr), acc)
+            cruise = np.minimum(feed, np.where(maxf[0] > 0, maxf[0], np.inf))
+            zr = ratio[2]
+            cruise = np.where((zr > 0) & (maxf[2] > 0), np.minimum(cruise, maxf[2] / zr), cruise)
+            acc = np.where((zr > 0) & (maxa[2] > 0), np.minimum(acc, maxa[2] / zr), acc)
             eonly = ~xyz_moves
-            cruise = np.where(eonly & (maxf[:, 3] > 0), np.minimum(cruise, maxf[:, 3]), cruise)
-            acc = np.where(eonly & (maxa[:, 3] > 0), np.minimum(acc, maxa[:, 3]), acc)
+            cruise = np.where(eonly & (maxf[3] > 0), np.minimum(cruise, maxf[3]), cruise)
+            acc = np.where(eonly & (maxa[3] > 0), np.minimum(acc, maxa[3]), acc)
         else:
-            cap = np.where((ratio > 0) & (maxf > 0), maxf / (feed[:, None] * ratio), np.inf)
-            factor = np.minimum(1.0, cap.min(axis=1))
+            factor = 1.0
+            for ax in range(4):
+                r, mf = ratio[ax], maxf[ax]
+                factor = np.minimum(factor, np.where((r > 0) & (mf > 0), mf / (feed * r), np.inf))
             cruise = feed * factor
             if planner == "prusaslicer":
                 # PrusaSlicer 2.4/2.5: an axis over its limit sets the move's acceleration to that
                 # axis limit itself (not to limit / share, as Marlin does), axis by axis
                 for ax in range(4):
-                    acc = np.where(acc * ratio[:, ax] > maxa[:, ax], maxa[:, ax], acc)
+                    acc = np.where(acc * ratio[ax] > maxa[ax], maxa[ax], acc)
             else:
-                acap = np.where((ratio > 0) & (maxa > 0), maxa / ratio, np.inf)
-                acc = np.minimum(acc, acap.min(axis=1))
+                for ax in range(4):
+                    r, ma = ratio[ax], maxa[ax]
+                    acc = np.minimum(acc, np.where((r > 0) & (ma > 0), ma / r, np.inf))
     acc = np.where(acc > 0, acc, 1e9)  # 0 acceleration: treat as instantaneous (PrusaSlicer: no ramps)
 
-    vel = d * (cruise / L)[:, None]  # signed axis speeds at cruise
-    absv = np.abs(vel)
+    vel = d4 * (cruise / L)  # (4, N) signed axis speeds at cruise
 
     # classic jerk safe speed: the speed the block may start from rest / stop to rest at
+    safe = cruise
     with np.errstate(divide="ignore", invalid="ignore"):
-        if planner == "prusaslicer":
-            safe = np.minimum(cruise, np.where(absv > jerk, jerk, np.inf).min(axis=1))
-        else:
-            safe = np.minimum(cruise, np.where(absv > jerk, cruise[:, None] * jerk / absv, np.inf).min(axis=1))
+        for ax in range(4):
+            v, j = np.abs(vel[ax]), jerk[ax]
+            limit = j if planner == "prusaslicer" else cruise * j / v
+            safe = np.minimum(safe, np.where(v > j, limit, np.inf))
 
     prev_ok = np.zeros(n, dtype=bool)
     if planner == "prusaslicer":
@@ -910,7 +1059,7 @@ def _kinematics(p: _Parsed, flavor: str, planner: str) -> tuple[_Blocks, np.ndar
         max_entry2 = _junction_scv(d, L, lxyz, cruise, acc, lim, prev_ok)
         safe_start = np.zeros(n)
     elif planner != "prusaslicer" and np.any(jd > 0):
-        max_entry2 = _junction_jd(d, L, cruise, acc, maxa, jd, prev_ok)
+        max_entry2 = _junction_jd(d, L, cruise, acc, maxa.T, jd, prev_ok)
         use_jerk = jd <= 0
         if np.any(use_jerk):
             mj2 = _junction_jerk(vel, cruise, feed, safe, jerk, prev_ok, planner) ** 2
@@ -934,9 +1083,20 @@ def _kinematics(p: _Parsed, flavor: str, planner: str) -> tuple[_Blocks, np.ndar
     return blocks, keep
 
 
+def _move_limits(limit_rows: np.ndarray, lim_ids: np.ndarray) -> np.ndarray:
+    """(N, _L_SIZE) limit set of each move from its (N,) float limit ids; a read-only broadcast of
+    one row when every move has the same set (the usual case: no copy)."""
+    ids = lim_ids.astype(np.intp)
+    if len(ids) and ids.min() == ids.max():
+        return np.broadcast_to(limit_rows[ids[0]], (len(ids), limit_rows.shape[1]))
+    return limit_rows[ids]
+
+
 def _junction_jerk(vel, cruise, feed, safe, jerk, prev_ok, planner) -> np.ndarray:
     """Classic jerk junction speed between block i-1 and i (Marlin 2 / Prusa firmware rule,
-    as PrusaSlicer's GCodeProcessor::process_G1 also computes it). Entry 0 is unused."""
+    as PrusaSlicer's GCodeProcessor::process_G1 also computes it). Entry 0 is unused.
+
+    vel, jerk: (4, N) signed axis speeds at cruise and jerk limits, mm/s; the others (N,)."""
     n = len(cruise)
     vmax = safe.copy()
     if n < 2:
@@ -952,10 +1112,9 @@ def _junction_jerk(vel, cruise, feed, safe, jerk, prev_ok, planner) -> np.ndarra
     v_factor = np.ones(n - 1)
     limited = np.zeros(n - 1, dtype=bool)
     for a in range(4):
-        v_exit = vel[:-1, a] * smaller
-        v_entry = vel[1:, a].copy()
-        v_exit = np.where(limited, v_exit * v_factor, v_exit)
-        v_entry = np.where(limited, v_entry * v_factor, v_entry)
+        # (v_factor is exactly 1 where no axis limited yet)
+        v_exit = vel[a, :-1] * smaller * v_factor
+        v_entry = vel[a, 1:] * v_factor
         coast_hi = (v_entry > 0) | (v_exit < 0)
         coast_lo = (v_entry < 0) | (v_exit > 0)
         j = np.where(
@@ -963,9 +1122,9 @@ def _junction_jerk(vel, cruise, feed, safe, jerk, prev_ok, planner) -> np.ndarra
             np.where(coast_hi, v_exit - v_entry, np.maximum(v_exit, -v_entry)),
             np.where(coast_lo, v_entry - v_exit, np.maximum(-v_exit, v_entry)),
         )
-        over = j > jerk[1:, a]
+        over = j > jerk[a, 1:]
         with np.errstate(divide="ignore", invalid="ignore"):
-            v_factor = np.where(over, v_factor * jerk[1:, a] / j, v_factor)
+            v_factor = np.where(over, v_factor * jerk[a, 1:] / j, v_factor)
         limited |= over
     vj = np.where(limited, vj * v_factor, vj)
     # not coasting: the machine stops and starts anyway, better start the segment at its safe speed
@@ -1185,11 +1344,12 @@ def _plan_prusaslicer(b: _Blocks, flush: np.ndarray) -> tuple[np.ndarray, np.nda
 # heaters and dwell
 
 
-def _waits(events, move_index_map, motion_cum: np.ndarray, limits: MachineLimits) -> list[tuple[float, str, int, int, int, int]]:
+def _waits(events, keep: np.ndarray, motion_cum: np.ndarray, limits: MachineLimits) -> list[tuple[float, str, int, int, int, int]]:
     """Lay dwell and heater waits on the motion timeline.
 
     Returns (seconds, "Dwell" | "Heating", type_id, lc, lcura, block index after it) for every
-    wait with time > 0.
+    wait with time > 0. keep: (n,) sorted indices of the records that became blocks; an event's
+    record index (the number of records before it) maps to the first block at or after it.
     Heaters move linearly toward their target at the heat-up rate (cooling at the same rate,
     never below ambient) while the machine moves.
     """
@@ -1213,7 +1373,7 @@ def _waits(events, move_index_map, motion_cum: np.ndarray, limits: MachineLimits
         return h
 
     for move_idx, kind, heater, value, mode, type_id, lc, lcura in events:
-        k = move_index_map[move_idx]
+        k = np.searchsorted(keep, move_idx)  # the first planned block at or after the record
         now = motion_cum[k] + clock_extra
         if kind == "dwell":
             if value > 0:
@@ -1245,7 +1405,7 @@ def _waits(events, move_index_map, motion_cum: np.ndarray, limits: MachineLimits
 
 
 def estimate_gcode(
-    text_or_lines: str | bytes | Iterable[str],
+    text_or_lines: str | bytes | Iterable[str] | GcodeItems,
     limits: MachineLimits | Mapping | None = None,
     flavor: str = "marlin2",
     *,
@@ -1254,7 +1414,9 @@ def estimate_gcode(
     """Estimate how long a G-code program takes to print.
 
     Args:
-        text_or_lines: the whole G-code text, or an iterable of its lines.
+        text_or_lines: the whole G-code text, an iterable of its lines, or GcodeItems (text
+            chunks and MoveBlocks, e.g. gcodegen.writer's GcodeBody.items: the same estimate as
+            of their text, without parsing the blocks' lines).
         limits: the printer's limits (a MachineLimits or a profile ``[limits]`` table); the limits
             the file itself sets (M201, M203, M204, M205, SET_VELOCITY_LIMIT) override them from
             that line on. None: PrusaSlicer's MK3S limits.
@@ -1286,6 +1448,7 @@ def estimate_gcode(
     else:
         blocks, keep = None, np.zeros(0, dtype=np.intp)
     n = len(keep)
+    kept = rec if n == n_rec else rec[keep]  # (n, 13) the records of the planned blocks
 
     if n and planner == "prusaslicer":
         flush_cs = np.concatenate([[0.0], np.cumsum(rec[:, _M_FLUSH])])
@@ -1302,7 +1465,7 @@ def estimate_gcode(
         if flavor == "klipper":
             # Klipper's minimum_cruise_ratio: a move's peak is what it reaches accelerating and
             # braking at accel·(1 - ratio) between the (smoothed) junction speeds
-            lim = parsed.limit_rows[rec[keep, _M_LIM].astype(np.intp)]
+            lim = _move_limits(parsed.limit_rows, kept[:, _M_LIM])
             a_d = blocks.accel * (1.0 - lim[:, _L_MCR])
             sm = _plan_exact(max_entry2, 2.0 * a_d * blocks.length, blocks.stop)
             peak2 = np.minimum(cruise**2, 0.5 * (sm[:, 0] + sm[:, 1]) + a_d * blocks.length)
@@ -1316,11 +1479,10 @@ def estimate_gcode(
 
     # waits (firmware planner only: PrusaSlicer's estimator has none)
     motion_cum = np.concatenate([[0.0], np.cumsum(times)])
-    move_index_map = np.searchsorted(keep, np.arange(n_rec + 1), side="left")
-    waits = [] if planner == "prusaslicer" else _waits(parsed.events, move_index_map, motion_cum, limits)
+    waits = [] if planner == "prusaslicer" else _waits(parsed.events, keep, motion_cum, limits)
 
     # layer assignment per kept move; a wait belongs to the layer it happens in
-    layer_of_move, layer_mode = _layers(rec, keep, blocks, parsed)
+    layer_of_move, layer_mode = _layers(rec, kept, blocks, parsed)
     wait_layers = np.zeros(len(waits), dtype=np.intp)
     for i, (_sec, _name, _tid, lc, lcura, k) in enumerate(waits):
         if layer_mode == "lc":
@@ -1341,7 +1503,7 @@ def estimate_gcode(
 
     per_type: dict[str, float] = {}
     if n:
-        tids = rec[keep, _M_TYPE].astype(np.intp)
+        tids = kept[:, _M_TYPE].astype(np.intp)
         sums = np.bincount(tids + 1, weights=times, minlength=len(type_names) + 1)
         if sums[0] > 0:
             per_type["Untyped"] = float(sums[0])
@@ -1372,7 +1534,7 @@ def estimate_gcode(
     if n:
         extr = (blocks.kind == 0)
         if np.any(extr):
-            zs = rec[keep, _M_Z][extr]
+            zs = kept[extr, _M_Z]
             ls = layer_of_move[extr]
             first = np.unique(ls, return_index=True)
             layer_z[first[0]] = zs[first[1]]
@@ -1392,7 +1554,7 @@ def estimate_gcode(
         filament_mm=filament,
         moves=int(n),
         move_times=times,
-        move_lines=rec[keep, _M_LINE].astype(np.int64) if n else np.zeros(0, dtype=np.int64),
+        move_lines=kept[:, _M_LINE].astype(np.int64) if n else np.zeros(0, dtype=np.int64),
         block_speeds=speeds,
         limits=final_limits,
         limits_from_gcode=parsed.limits_from_gcode,
@@ -1402,20 +1564,22 @@ def estimate_gcode(
     )
 
 
-def _layers(rec, keep, blocks, parsed) -> tuple[np.ndarray, str]:
-    """Layer index per kept move and the rule used: "lc" (;LAYER_CHANGE), "cura" (;LAYER:), "z"."""
-    n = len(keep)
+def _layers(rec, kept, blocks, parsed) -> tuple[np.ndarray, str]:
+    """Layer index per kept move and the rule used: "lc" (;LAYER_CHANGE), "cura" (;LAYER:), "z".
+
+    rec: (N, 13) all move records; kept: (n, 13) those of the planned blocks."""
+    n = len(kept)
     if n == 0:
         return np.zeros(0, dtype=np.intp), "lc"
-    lc = rec[keep, _M_LC]
-    lcura = rec[keep, _M_LCURA]
+    lc = kept[:, _M_LC]
+    lcura = kept[:, _M_LCURA]
     if rec[:, _M_LC].max() > 0:
         return np.maximum(lc - 1, 0).astype(np.intp), "lc"
     if rec[:, _M_LCURA].max() > 0:
         return np.maximum(lcura - 1, 0).astype(np.intp), "cura"
     # no layer comments: a layer starts at an extrusion above every earlier extrusion
     extr = blocks.kind == 0
-    z = rec[keep, _M_Z]
+    z = kept[:, _M_Z]
     layer = np.zeros(n, dtype=np.intp)
     if np.any(extr):
         ze = z[extr]

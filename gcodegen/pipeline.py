@@ -162,7 +162,7 @@ def make_gcode(
         body = render_body(layers, profile, offset_xy, comment_style)
         bar.advance()
         limits = machine_limits(profile)
-        estimate = estimate_gcode(body.text, limits, flavor=str(profile.printer.flavor))
+        estimate = estimate_gcode(body.items, limits, flavor=str(profile.printer.flavor))
         text = assemble(body, estimate.total_s, header_extra)
         if out_path is not None:
             atomic_write_text(out_path, text)

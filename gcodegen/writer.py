@@ -3,7 +3,7 @@
 Two steps, so the build time can be estimated on the body before the header (which shows it) is written:
 
     body = render_body(layers, profile, bed_offset)          # executable G-code, filament totals
-    seconds = estimate(body.text, profile)                   # e.g. gcodegen.estimate
+    seconds = estimate(body.items, profile)                  # e.g. gcodegen.estimate (or body.text)
     text = assemble(body, estimated_time_s=seconds)          # header + body + config footer
 
 `write_gcode(...)` does all of it in one call (and writes atomically when given a path).
@@ -25,7 +25,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcodegen.estimate import format_duration
+from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
 from holeopt.errors import UserError
@@ -376,6 +376,9 @@ class GcodeBody:
         filament_g: its mass from material.density, g.
         filament_cost: material.cost per kg × mass.
         bounds_min, bounds_max: (3,) extents of the extrusions in machine coordinates, mm.
+        items: the same G-code in print order as text chunks and one gcodegen.estimate.MoveBlock
+            per extrusion run (its numbers exactly as the text reads them), so that
+            ``estimate_gcode(body.items, ...)`` need not parse those lines; ``items.text() == text``.
     """
 
     text: str
@@ -393,6 +396,7 @@ class GcodeBody:
     bounds_min: tuple[float, float, float]
     bounds_max: tuple[float, float, float]
     extra: Mapping[str, Any] = field(default_factory=dict)
+    items: GcodeItems = GcodeItems()
 
 
 @dataclass
@@ -468,6 +472,8 @@ class _Emitter:
         self.z_f = _feed(profile.speeds.z)
         self.chunks: list[str] = []
         self.length = 0  # characters written so far
+        self.items: list[str | MoveBlock] = []  # text chunks and MoveBlocks of chunks[:text_from]
+        self.text_from = 0
         self.e = 0.0  # E axis value (absolute mode)
         self.retracted = 0.0
         self.f: int | None = None
@@ -482,6 +488,33 @@ class _Emitter:
 
     def line(self, text: str) -> None:
         self.write(text + "\n")
+
+    def _close_text(self) -> None:
+        """Move what was written since the last MoveBlock into `items` as one text chunk."""
+        if len(self.chunks) > self.text_from:
+            self.items.append("".join(self.chunks[self.text_from :]))
+        self.text_from = len(self.chunks)
+
+    def gcode_items(self) -> GcodeItems:
+        """Everything written so far as text chunks and MoveBlocks."""
+        self._close_text()
+        return GcodeItems(self.items)
+
+    def _add_block(self, xye: np.ndarray, feed: int, sets_feed: bool) -> None:
+        """Record the lines written since `_close_text` as a MoveBlock of the (k, 3) X, Y, E they print.
+
+        The values are the printed ones (rounded to 3 and 5 decimals, they read back as the same
+        floats); Z is the current Z as its ``G1 Z`` line printed it. Unknown Z: they stay text.
+        """
+        if self.z is None:
+            return
+        targets = np.empty((len(xye), 4))
+        targets[:, :2] = xye[:, :2]
+        targets[:, 2] = float(fmt_fixed(self.z, 3))
+        targets[:, 3] = xye[:, 2]
+        text = "".join(self.chunks[self.text_from :])
+        self.items.append(MoveBlock(targets, float(feed), sets_feed, len(xye), text))
+        self.text_from = len(self.chunks)
 
     def _e_word(self, de: float) -> str:
         if self.relative:
@@ -534,12 +567,15 @@ class _Emitter:
         body = np.column_stack([pts[1:], evals])
         flat = body.ravel().tolist()
         first = "G1 X%.3f Y%.3f E%.5f" % tuple(flat[:3])
-        if feed != self.f:
+        sets_feed = feed != self.f
+        if sets_feed:
             first += f" F{feed}"
             self.f = feed
+        self._close_text()
         self.write(first + "\n")
         if len(body) > 1:
             self.write(("G1 X%.3f Y%.3f E%.5f\n" * (len(body) - 1)) % tuple(flat[3:]))
+        self._add_block(body, feed, sets_feed)
         self.x, self.y = float(pts[-1, 0]), float(pts[-1, 1])
 
 
@@ -738,6 +774,7 @@ def render_body(
     grams = cm3 * mat.density
     return GcodeBody(
         text="".join(em.chunks),
+        items=em.gcode_items(),
         profile=profile,
         comment_style=comment_style,
         layer_count=len(layers),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import shutil
@@ -13,7 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcodegen.estimate import (
+    EstimateError,
+    GcodeItems,
     MachineLimits,
+    MoveBlock,
     estimate_file,
     estimate_gcode,
     format_duration,
@@ -580,3 +584,185 @@ def test_matches_prusaslicer_on_a_box(tmp_path):
     assert fw.motion_s == pytest.approx(ref, rel=0.03)
     ps = estimate_file(out, lim, planner="prusaslicer")
     assert ps.total_s == pytest.approx(ref, abs=1.5)
+
+
+# ---------------------------------------------------------------- move blocks (our writer's items)
+
+
+def _differing_fields(a, b) -> list[str]:
+    """Names of the Estimate fields in which `a` and `b` differ (exactly; arrays element by element)."""
+    out = []
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            same = x.shape == y.shape and x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
+        else:
+            same = x == y
+        if not same:
+            out.append(f.name)
+    return out
+
+
+def _block(lines: list[str], z: float, feed: float) -> MoveBlock:
+    """A MoveBlock of ``G1 X Y E`` lines at logical Z `z`, its numbers read from the words."""
+    words = [{w[0]: float(w[1:]) for w in line.split()[1:]} for line in lines]
+    targets = np.array([[w["X"], w["Y"], z, w["E"]] for w in words]).reshape(-1, 4)
+    return MoveBlock(targets, feed, "F" in words[0], len(lines), "".join(line + "\n" for line in lines))
+
+
+def _items(parts) -> GcodeItems:
+    """GcodeItems from a list of text chunks and MoveBlocks."""
+    return GcodeItems(parts)
+
+
+#: every state a block can meet: G92 offsets, M82 / M83, M220, a limit change and stops just
+#: before a block, lines that move nothing (first and inside a block), wipes, heater waits after
+#: blocks, relative XYZ (G91) and inches (G20), where the block's text must be read instead
+BLOCK_PROGRAM = [
+    "M201 X1000 Y1000 Z200 E5000\nM204 P1250 R1250 T1250\nM205 X8.00 Y8.00 Z0.40 E1.50\n"
+    "M104 S215\nM140 S60\nM190 S60\nM109 S215\nG28\nG21\nG90\nM83\nG92 E0\n;LAYER_CHANGE\n;Z:0.2\n"
+    "G1 Z0.200 F720\nG0 X10.000 Y10.000 F9000\nG1 E0.80000 F2100 ; unretract\n;TYPE:Perimeter\n",
+    _block(["G1 X20.000 Y10.000 E0.50000 F1800", "G1 X20.000 Y20.000 E0.50000", "G1 X20.000 Y20.000 E0.00000",
+            "G1 X10.000 Y20.000 E0.50000"], 0.2, 1800),
+    "G4 P200\nM204 P800\n",
+    _block(["G1 X10.000 Y20.000 E0.00000", "G1 X10.000 Y10.000 E0.50000"], 0.2, 1800),
+    ";WIPE_START\n",
+    _block(["G1 X12.000 Y10.000 E-0.10000 F3000"], 0.2, 3000),
+    ";WIPE_END\nM220 S50\n",
+    _block(["G1 X15.000 Y15.000 E0.30000"], 0.2, 3000),
+    _block(["G1 X16.000 Y15.000 E0.20000 F1200", "G1 X16.500 Y15.250 E0.02000"], 0.2, 1200),
+    "M220 S100\nG92 X0 Y0 E0\n;TYPE:Solid infill\n",
+    _block(["G1 X5.000 Y5.000 E0.30000 F1500", "G1 X0.000 Y0.000 E0.00000", "G1 X0.000 Y0.000 E0.00000"], 0.2, 1500),
+    "M82\nG92 E0\n",
+    _block(["G1 X6.000 Y5.000 E1.00000", "G1 X6.000 Y6.000 E2.00000", "G1 X6.000 Y6.000 E2.00000"], 0.2, 1500),
+    ";LAYER_CHANGE\n;Z:0.4\nG1 Z0.400 F720\nM109 S220\n",
+    _block(["G1 X7.000 Y6.000 E2.50000 F1800"], 0.4, 1800),
+    "G91\n",
+    _block(["G1 X1.000 Y1.000 E0.10000"], 0.4, 1800),
+    "G90\nG20\n",
+    _block(["G1 X0.400 Y0.300 E2.60000"], 0.4, 1800),
+    "G21\nM400\n",
+    _block(["G1 X9.000 Y9.000 E3.00000 F2400", "G1 X9.000 Y12.000 E3.10000"], 0.4, 2400),
+    "G4 S1\nM84\n",
+]
+
+
+@pytest.mark.parametrize("flavor", ["marlin2", "marlin", "klipper"])
+@pytest.mark.parametrize("planner", ["firmware", "prusaslicer"])
+@pytest.mark.parametrize("layers", ["layer_change", "cura", "z"])
+def test_move_blocks_estimate_as_their_text(flavor, planner, layers):
+    parts = list(BLOCK_PROGRAM)
+    if layers != "layer_change":
+        new = ";LAYER:0\n" if layers == "cura" else ""
+        parts = [p.replace(";LAYER_CHANGE\n", new) if isinstance(p, str) else p for p in parts]
+    items = _items(parts)
+    text = items.text()
+    lim = MachineLimits(junction_deviation=0.02) if flavor == "marlin2" else MachineLimits()
+    ref = estimate_gcode(text, lim, flavor, planner=planner)
+    assert ref.moves > 15 and (planner == "prusaslicer" or ref.dwell_s > 0 and ref.heating_s > 0)
+    assert _differing_fields(estimate_gcode(items, lim, flavor, planner=planner), ref) == []
+
+
+def test_a_move_block_that_goes_nowhere_makes_no_move():
+    # the only moves after the layer tag go nowhere: as in the text, no move carries the tag, so
+    # the layers come from Z (two), not from the tags (one)
+    parts = ["M83\nG1 X10 Y0 E1 F1200\nG1 Z0.4\nG1 X20 E1\n;LAYER_CHANGE\n",
+             _block(["G1 X20.000 Y0.000 E0.00000", "G1 X20.000 Y0.000 E0.00000"], 0.4, 1200)]
+    ref = estimate_gcode(_items(parts).text())
+    assert len(ref.per_layer) == 2
+    assert _differing_fields(estimate_gcode(_items(parts)), ref) == []
+
+
+def test_move_blocks_that_disagree_with_their_text_are_caught():
+    items = _items(BLOCK_PROGRAM)
+    ref = estimate_gcode(items.text())
+    i = next(k for k, p in enumerate(BLOCK_PROGRAM) if isinstance(p, MoveBlock))
+    # one line too many: every later line number is off
+    longer = list(BLOCK_PROGRAM)
+    longer[i] = dataclasses.replace(longer[i], lines=longer[i].lines + 1)
+    assert "move_lines" in _differing_fields(estimate_gcode(_items(longer)), ref)
+    # numbers that are not the text's
+    moved = list(BLOCK_PROGRAM)
+    moved[i] = dataclasses.replace(moved[i], targets=moved[i].targets + [0.001, 0.0, 0.0, 0.0])
+    assert "total_s" in _differing_fields(estimate_gcode(_items(moved)), ref)
+    # a block that lost its Z
+    flat = list(BLOCK_PROGRAM)
+    flat[i] = dataclasses.replace(flat[i], targets=flat[i].targets * [1.0, 1.0, 0.0, 1.0])
+    with pytest.raises(EstimateError, match="Z"):
+        estimate_gcode(_items(flat))
+
+
+#: fixture part, CLI options: marlin2 relative / absolute E, Cura comments, Klipper, Marlin 1,
+#: supports with junction deviation
+RENDER_CASES = {
+    "mk3s": ("trestle", []),
+    "marlin2-absolute-e-cura": ("trestle", ["--comments", "cura", "--set", "printer.relative_e=false"]),
+    "voron-klipper": ("trestle", ["--profile", "voron24_300"]),
+    "ender3-marlin1": ("trestle", ["--profile", "ender3", "--comments", "cura"]),
+    "supports-jd": ("trestle", ["--orient", "90,0", "--support", "everywhere", "--set", "limits.junction_deviation=0.02"]),
+}
+
+
+@pytest.fixture(scope="module", params=list(RENDER_CASES))
+def rendered(request, tmp_path_factory):
+    """(GcodeBody, limits, flavor, what make_gcode estimated from) of a fixture part sliced by the CLI."""
+    pytest.importorskip("manifold3d")
+    import gcodegen.pipeline as pipeline
+    from holeopt.mesh import save_stl
+    from plugin.cli import main
+    from tests.fixtures.parts import all_parts
+
+    name, options = RENDER_CASES[request.param]
+    tmp = tmp_path_factory.mktemp(request.param)
+    stl = tmp / f"{name}.stl"
+    save_stl(stl, all_parts()[name]().triangles)
+    seen = {}
+
+    def render(*args, **kw):
+        seen["body"] = pipeline_render(*args, **kw)
+        return seen["body"]
+
+    def estimate(source, limits, flavor="marlin2", **kw):
+        seen.update(source=source, limits=limits, flavor=flavor)
+        return pipeline_estimate(source, limits, flavor, **kw)
+
+    pipeline_render, pipeline_estimate = pipeline.render_body, pipeline.estimate_gcode
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pipeline, "render_body", render)
+        mp.setattr(pipeline, "estimate_gcode", estimate)
+        assert main([str(stl), "-o", str(tmp / "out.gcode"), *options]) == 0
+    return seen["body"], seen["limits"], seen["flavor"], seen["source"]
+
+
+def test_rendered_items_are_the_text_and_its_numbers(rendered):
+    body, _limits, _flavor, source = rendered
+    assert source is body.items  # make_gcode estimates from the items
+    assert body.items.text() == body.text
+    blocks = [b for b in body.items if isinstance(b, MoveBlock)]
+    assert len(blocks) > 10 and sum(b.lines for b in blocks) > 0.5 * body.text.count("\n")
+    z = None
+    for item in body.items:
+        if isinstance(item, str):
+            for m in re.finditer(r"^G[01] .*?\bZ(-?[\d.]+)", item, re.M):
+                z = float(m.group(1))
+            continue
+        lines = item.text.splitlines()
+        assert item.lines == len(lines) == len(item.targets) and item.targets.dtype == np.float64
+        words = [dict((w[0], float(w[1:])) for w in line.split()[1:]) for line in lines]
+        assert all(line.startswith("G1 X") for line in lines)
+        assert [("F" in w) for w in words] == [item.sets_feed] + [False] * (len(words) - 1)
+        if item.sets_feed:
+            assert words[0]["F"] == item.feed
+        # exactly the floats the text reads as; Z the last Z the text moved to
+        np.testing.assert_array_equal(item.targets, [[w["X"], w["Y"], z, w["E"]] for w in words])
+
+
+@pytest.mark.parametrize("planner", ["firmware", "prusaslicer"])
+def test_rendered_items_estimate_as_the_text(rendered, planner):
+    body, limits, flavor, _source = rendered
+    ref = estimate_gcode(body.text, limits, flavor, planner=planner)
+    assert ref.moves > 1000
+    assert _differing_fields(estimate_gcode(body.items, limits, flavor, planner=planner), ref) == []
+    # ... from the numbers: the same without the blocks' text
+    blank = GcodeItems(dataclasses.replace(b, text="") if isinstance(b, MoveBlock) else b for b in body.items)
+    assert _differing_fields(estimate_gcode(blank, limits, flavor, planner=planner), ref) == []
