@@ -6,13 +6,14 @@ render, estimate the build time, write atomically.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from gcodegen.estimate import MachineLimits, estimate_gcode
 from gcodegen.profile import Profile
-from gcodegen.regions import RegionParams, plan_layers
+from gcodegen.regions import RegionParams, iter_layers
 from gcodegen.slicing import slice_mesh
 from gcodegen.supports import SupportPlan, add_interface_paths, support_regions
 from gcodegen.writer import assemble, render_body
@@ -134,6 +135,13 @@ def bed_placement(oriented: Mesh, profile: Profile) -> np.ndarray:
     return origin + bed / 2.0 - (lo[:2] + hi[:2]) / 2.0
 
 
+def _advancing(items: Iterable, bar: Progress) -> Iterator:
+    """`items`, advancing `bar` by one after each."""
+    for item in items:
+        yield item
+        bar.advance()
+
+
 def make_gcode(
     oriented: Mesh,
     table: LayerTable,
@@ -142,25 +150,28 @@ def make_gcode(
     comment_style: str = "prusaslicer",
     header_extra: dict | None = None,
     progress: bool | None = None,
+    jobs: int | None = None,
 ) -> GcodeResult:
-    """Slice `oriented` (resting on z = 0) on `table` and write G-code to `out_path` (None: keep in memory)."""
+    """Slice `oriented` (resting on z = 0) on `table` and write G-code to `out_path` (None: keep in memory).
+
+    `jobs`: worker processes for planning the layers (None: gcodegen.parallel.default_jobs()); the
+    G-code does not depend on it. Layers are rendered as the planner hands them out.
+    """
     offset_xy = bed_placement(oriented, profile)
     mids = table.tops - table.heights / 2.0
-    with Progress("slicing", 4, enabled=progress) as bar:
+    with Progress("slicing", len(mids) + 2, enabled=progress) as bar:  # slicing, each layer, estimate
         outlines = slice_mesh(oriented, mids)
         bar.advance()
         params = region_params(profile)
         support = plan_supports(outlines, table, profile)
         regions = support.regions if support.mode != "none" else None
-        layers = plan_layers(outlines, table.tops, table.heights, params, regions)
+        layers = iter_layers(outlines, table.tops, table.heights, params, regions, jobs)
         if support.mode != "none" and any(f is not None for f in support.interface):
             width = params.extrusion_width
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
-        bar.advance()
-        body = render_body(layers, profile, offset_xy, comment_style)
-        bar.advance()
+        body = render_body(_advancing(layers, bar), profile, offset_xy, comment_style)
         limits = machine_limits(profile)
         estimate = estimate_gcode(body.items, limits, flavor=str(profile.printer.flavor))
         text = assemble(body, estimate.total_s, header_extra)

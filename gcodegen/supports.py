@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -263,30 +264,33 @@ def support_regions(
     return SupportPlan(mode, regions, interface, contact, float(volume), float(interface_volume), float(overhang_area))
 
 
-def add_interface_paths(layers: list[LayerPaths], interface: list, width: float, spacing: float,
-                        angle: float = 90.0) -> list[LayerPaths]:
+def add_interface_paths(layers: Iterable[LayerPaths], interface: list, width: float, spacing: float,
+                        angle: float = 90.0) -> Iterator[LayerPaths]:
     """`layers` with "support_interface" lines (rectilinear at `angle`, `spacing` mm apart, beads of
     `width`) filling each layer's interface area inset by width / 2, printed right after the layer's
-    "support" paths (before the part)."""
-    if len(interface) != len(layers):
-        raise UserError(f"{len(interface)} interface regions for {len(layers)} layers; give one (or None) per layer")
+    "support" paths (before the part). Lazy: each layer as it comes; one interface entry (or None)
+    per layer, else UserError."""
     pattern = Rectilinear(angle=angle, alternate=False, connect=True)
-    out = []
-    for layer, face in zip(layers, interface):
-        if face is None or face.is_empty:
-            out.append(layer)
-            continue
-        area = inset(face, width / 2.0, 0.0)
-        lines = [] if area.is_empty else pattern.fill(area, layer.index, layer.z_top - layer.height / 2.0, spacing)
-        new = [Path(kind="support_interface", points=line, closed=False, width=width) for line in lines if len(line) >= 2]
-        if not new:
-            out.append(layer)
-            continue
-        kinds = [p.kind for p in layer.paths]
-        at = 0
-        for k, kind in enumerate(kinds):
-            if kind in ("skirt", "brim", "support"):
-                at = k + 1
-        paths = layer.paths[:at] + new + layer.paths[at:]
-        out.append(LayerPaths(index=layer.index, z_top=layer.z_top, height=layer.height, paths=paths))
-    return out
+    count = 0
+    for layer in layers:
+        if count >= len(interface):
+            raise UserError(f"{len(interface)} interface regions for more layers; give one (or None) per layer")
+        face = interface[count]
+        count += 1
+        yield layer if face is None or face.is_empty else _with_interface(layer, face, pattern, width, spacing)
+    if count != len(interface):
+        raise UserError(f"{len(interface)} interface regions for {count} layers; give one (or None) per layer")
+
+
+def _with_interface(layer: LayerPaths, face, pattern: Rectilinear, width: float, spacing: float) -> LayerPaths:
+    area = inset(face, width / 2.0, 0.0)
+    lines = [] if area.is_empty else pattern.fill(area, layer.index, layer.z_top - layer.height / 2.0, spacing)
+    new = [Path(kind="support_interface", points=line, closed=False, width=width) for line in lines if len(line) >= 2]
+    if not new:
+        return layer
+    at = 0
+    for k, path in enumerate(layer.paths):
+        if path.kind in ("skirt", "brim", "support"):
+            at = k + 1
+    return LayerPaths(index=layer.index, z_top=layer.z_top, height=layer.height,
+                      paths=layer.paths[:at] + new + layer.paths[at:])

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -580,7 +580,7 @@ class _Emitter:
 
 
 def render_body(
-    layers: Sequence[LayerPaths],
+    layers: Iterable[LayerPaths],
     profile: Profile,
     bed_offset: Sequence[float] = (0.0, 0.0),
     comment_style: str = "prusaslicer",
@@ -589,7 +589,9 @@ def render_body(
     """The executable G-code for `layers` (see the module docstring); no header, no config footer.
 
     Args:
-        layers: layers in print order, z_top increasing; each layer's paths in print order.
+        layers: layers in print order, z_top increasing; each layer's paths in print order. Any
+            iterable: each layer is rendered as it comes (e.g. from gcodegen.regions.iter_layers,
+            while later layers are still being planned) and not kept.
         profile: effective settings (gcodegen.profile.load_profile).
         bed_offset: (2,) added to every path point to give machine coordinates.
         comment_style: "prusaslicer" (;LAYER_CHANGE ;Z: ;HEIGHT: ;TYPE: ;WIDTH:) or "cura" (;LAYER: ;TYPE:).
@@ -597,54 +599,40 @@ def render_body(
     """
     if comment_style not in COMMENT_STYLES:
         raise ValueError(f"comment_style must be one of {COMMENT_STYLES}, got {comment_style!r}")
-    layers = list(layers)
-    if not layers:
-        raise UserError("nothing to print: there are no layers (is the part empty, or thinner than the first layer?)")
     offset = np.asarray(bed_offset, dtype=np.float64).reshape(2)
     prusa = comment_style == "prusaslicer"
-    p, sp, cool, mat = profile.printer, profile.speeds, profile.cooling, profile.material
-    z_prev = 0.0
-    for lay in layers:
-        if not (lay.height > 0 and lay.z_top > z_prev - 1e-9):
-            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
-        z_prev = lay.z_top
+    p, cool, mat = profile.printer, profile.cooling, profile.material
 
-    # -- prepare every path once: machine coordinates, lengths, bounds ---------------------------
-    prepared: list[list[_PreparedPath]] = []
+    # -- layers first, into their own emitter: the preamble needs the print's bounds and layer
+    # count, and leaves the machine state as a fresh emitter has it (nothing moved, E = 0) -------
+    em = _Emitter(profile)
     lo = np.full(2, np.inf)
     hi = np.full(2, -np.inf)
+    layer_z: list[float] = []
+    layer_offsets, layer_times, slowed = [], [], []
     for li, lay in enumerate(layers):
-        row = []
-        for path in lay.paths:
-            pp = _prepare_path(path, offset)
-            if pp is None:
-                continue
-            key = SPEED_KEYS[pp.kind]
-            pp.speed = sp.first_layer if li == 0 else sp[key]
-            row.append(pp)
+        if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
+            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
+        row = _prepare_row(lay, li, offset, profile)
+        for pp in row:
             lo = np.minimum(lo, pp.pts.min(axis=0))
             hi = np.maximum(hi, pp.pts.max(axis=0))
-        prepared.append(row)
+        layer_z.append(float(lay.z_top))
+        layer_offsets.append(em.length)
+        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa)
+        layer_times.append(seconds)
+        if was_slowed:
+            slowed.append(li)
+    if not layer_z:
+        raise UserError("nothing to print: there are no layers (is the part empty, or thinner than the first layer?)")
     if not np.all(np.isfinite(lo)):
         lo = hi = offset.copy()
-    z_max = float(layers[-1].z_top)
+    z_max = layer_z[-1]
     if check_bounds:
-        bmin = np.asarray(p.origin)
-        bmax = bmin + np.asarray(p.bed_size)
-        if np.any(lo < bmin - 1e-3) or np.any(hi > bmax + 1e-3):
-            raise UserError(
-                f"the print spans X {lo[0]:.1f}..{hi[0]:.1f}, Y {lo[1]:.1f}..{hi[1]:.1f} mm but the bed of "
-                f"{p.name} is X {bmin[0]:g}..{bmax[0]:g}, Y {bmin[1]:g}..{bmax[1]:g}; scale or reorient the part, "
-                f"reduce skirt/brim, or choose a bigger printer"
-            )
-        if z_max > p.max_height + 1e-6:
-            raise UserError(
-                f"the print is {z_max:.2f} mm tall but {p.name} prints at most {p.max_height:g} mm; "
-                f"scale or reorient the part, or choose a taller printer"
-            )
+        _check_bounds(lo, hi, z_max, p)
 
     context = {
-        "layer_count": len(layers),
+        "layer_count": len(layer_z),
         "max_layer_z": z_max,
         "park_z": min(z_max + 10.0, p.max_height),
         "print_min_x": float(lo[0]),
@@ -655,11 +643,74 @@ def render_body(
     values = placeholder_values(profile, context)
     start = substitute_placeholders(p.start_gcode, values, "printer.start_gcode")
     end = substitute_placeholders(p.end_gcode, values, "printer.end_gcode")
+    pre = _Emitter(profile)
+    _emit_preamble(pre, profile, start, prusa, len(layer_z))
 
-    em = _Emitter(profile)
-    types = PRUSA_TYPES if prusa else CURA_TYPES
+    # -- end -------------------------------------------------------------------------------------
+    fan_on_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None
+    em.retract()
+    if fan_on_layer is not None and fan_on_layer < len(layer_z):
+        em.line("M107 ; disable fan")
+    if prusa:
+        em.line(";TYPE:Custom")
+    for line in end.strip("\n").splitlines():
+        em.line(line.rstrip())
 
-    # -- preamble --------------------------------------------------------------------------------
+    mm = em.filament
+    cm3 = mm * filament_area(profile) / 1000.0
+    grams = cm3 * mat.density
+    return GcodeBody(
+        text="".join(pre.chunks) + "".join(em.chunks),
+        items=GcodeItems(pre.gcode_items() + em.gcode_items()),
+        profile=profile,
+        comment_style=comment_style,
+        layer_count=len(layer_z),
+        layer_z=tuple(layer_z),
+        layer_offsets=tuple(pre.length + k for k in layer_offsets),
+        layer_times_s=tuple(layer_times),
+        slowed_layers=tuple(slowed),
+        filament_mm=mm,
+        filament_cm3=cm3,
+        filament_g=grams,
+        filament_cost=grams / 1000.0 * mat.cost,
+        bounds_min=(float(lo[0]), float(lo[1]), layer_z[0]),
+        bounds_max=(float(hi[0]), float(hi[1]), z_max),
+    )
+
+
+def _prepare_row(lay: LayerPaths, li: int, offset: np.ndarray, profile: Profile) -> list[_PreparedPath]:
+    """The layer's printable paths in machine coordinates, with their speeds before slow-down."""
+    sp = profile.speeds
+    row = []
+    for path in lay.paths:
+        pp = _prepare_path(path, offset)
+        if pp is None:
+            continue
+        pp.speed = sp.first_layer if li == 0 else sp[SPEED_KEYS[pp.kind]]
+        row.append(pp)
+    return row
+
+
+def _check_bounds(lo: np.ndarray, hi: np.ndarray, z_max: float, p) -> None:
+    """UserError when the extrusions (XY bounds lo, hi (2,)) leave the bed or the print is too tall."""
+    bmin = np.asarray(p.origin)
+    bmax = bmin + np.asarray(p.bed_size)
+    if np.any(lo < bmin - 1e-3) or np.any(hi > bmax + 1e-3):
+        raise UserError(
+            f"the print spans X {lo[0]:.1f}..{hi[0]:.1f}, Y {lo[1]:.1f}..{hi[1]:.1f} mm but the bed of "
+            f"{p.name} is X {bmin[0]:g}..{bmax[0]:g}, Y {bmin[1]:g}..{bmax[1]:g}; scale or reorient the part, "
+            f"reduce skirt/brim, or choose a bigger printer"
+        )
+    if z_max > p.max_height + 1e-6:
+        raise UserError(
+            f"the print is {z_max:.2f} mm tall but {p.name} prints at most {p.max_height:g} mm; "
+            f"scale or reorient the part, or choose a taller printer"
+        )
+
+
+def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, layer_count: int) -> None:
+    """Limits, fan off, heat-up (unless the start G-code heats), the start G-code, units and modes."""
+    p, mat = profile.printer, profile.material
     for line in limits_gcode(profile):
         em.line(line)
     em.line("M107 ; disable fan")
@@ -686,109 +737,81 @@ def render_body(
     em.line("G90 ; use absolute coordinates")
     em.line("M83 ; use relative distances for extrusion" if em.relative else "M82 ; use absolute distances for extrusion")
     em.reset_e()
-    if prusa is False:
-        em.line(f";LAYER_COUNT:{len(layers)}")
+    if not prusa:
+        em.line(f";LAYER_COUNT:{layer_count}")
 
+
+def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath], profile: Profile,
+                prusa: bool) -> tuple[float, bool]:
+    """Write layer `li`: its comments, temperature/fan changes and paths with travels and retractions.
+
+    Returns (the simple time model of the layer, s; whether the minimum layer time slowed it).
+    """
+    sp, cool, mat, r = profile.speeds, profile.cooling, profile.material, profile.retraction
+    types = PRUSA_TYPES if prusa else CURA_TYPES
     fan_on_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None
-    r = profile.retraction
     retract_time = r.length / r.speed + r.length / (r.deretract_speed if r.deretract_speed > 0 else r.speed)
-    layer_offsets, layer_times, slowed = [], [], []
+    z = float(lay.z_top)
+    h = float(lay.height)
 
-    # -- layers ----------------------------------------------------------------------------------
-    for li, (lay, row) in enumerate(zip(layers, prepared)):
-        z = float(lay.z_top)
-        h = float(lay.height)
+    # simple time model of the layer, then the minimum-layer-time slow-down
+    cur = None if em.x is None else np.array([em.x, em.y])
+    fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
+    travels = []
+    for pp in row:
+        d = 0.0 if cur is None else float(np.hypot(*(pp.pts[0] - cur)))
+        retracting = d > r.min_travel and r.length > 0
+        travels.append((d, retracting))
+        fixed += d / sp.travel + (retract_time + 2 * r.z_hop / sp.z if retracting else 0.0)
+        cur = pp.pts[-1]
+    if r.retract_on_layer_change and r.length > 0:
+        fixed += retract_time
+    lengths = np.array([pp.length for pp in row])
+    speeds = np.array([pp.speed for pp in row])
+    speeds, was_slowed = _slowdown(lengths, speeds, fixed, cool.min_layer_time, cool.min_print_speed)
+    seconds = fixed + (float(np.sum(lengths / speeds)) if len(row) else 0.0)
 
-        # simple time model of the layer, then the minimum-layer-time slow-down
-        cur = None if em.x is None else np.array([em.x, em.y])
-        fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
-        travels = []
-        for pp in row:
-            d = 0.0 if cur is None else float(np.hypot(*(pp.pts[0] - cur)))
-            retracting = d > r.min_travel and r.length > 0
-            travels.append((d, retracting))
-            fixed += d / sp.travel + (retract_time + 2 * r.z_hop / sp.z if retracting else 0.0)
-            cur = pp.pts[-1]
-        if r.retract_on_layer_change and r.length > 0:
-            fixed += retract_time
-        lengths = np.array([pp.length for pp in row])
-        speeds = np.array([pp.speed for pp in row])
-        speeds, was_slowed = _slowdown(lengths, speeds, fixed, cool.min_layer_time, cool.min_print_speed)
-        if was_slowed:
-            slowed.append(li)
-        layer_times.append(fixed + (float(np.sum(lengths / speeds)) if len(row) else 0.0))
-
-        layer_offsets.append(em.length)
-        if prusa:
-            em.line(";LAYER_CHANGE")
-            em.line(f";Z:{fmt_num(z)}")
-            em.line(f";HEIGHT:{fmt_num(h)}")
-        else:
-            em.line(f";LAYER:{li}")
-        em.reset_e()
-        if r.retract_on_layer_change:
-            em.retract()
-        if li == 1:
-            if mat.temperature != mat.first_layer_temperature and mat.temperature > 0:
-                for line in hotend_temperature_gcode(profile, mat.temperature, wait=False):
-                    em.line(line)
-            if mat.bed_temperature != mat.first_layer_bed_temperature:
-                for line in bed_temperature_gcode(profile, mat.bed_temperature, wait=False):
-                    em.line(line)
-        if fan_on_layer is not None and li == fan_on_layer:
-            em.line(fan_gcode(cool.fan_speed))
-        if not row:
-            em.move_z(z)
-        last_type = last_width = None
-        for pp, speed, (d, retracting) in zip(row, speeds, travels):
-            start_xy = pp.pts[0]
-            hop = 0.0
-            if em.x is None or d > _XY_EPS:
-                if retracting:
-                    em.retract()
-                    hop = r.z_hop
-                # the layer's own Z move happens here, before the first travel (lifted when hopping)
-                em.move_z(z + hop, "lift Z" if hop > 0 else "")
-                em.travel(float(start_xy[0]), float(start_xy[1]))
-            em.move_z(z, "restore layer Z" if hop > 0 else "")
-            em.unretract()
-            if types[pp.kind] != last_type:
-                em.line(f";TYPE:{types[pp.kind]}")
-                last_type = types[pp.kind]
-            if prusa and pp.width != last_width:
-                em.line(f";WIDTH:{fmt_num(pp.width)}")
-                last_width = pp.width
-            em.extrude(pp.pts, pp.seg, e_per_mm(pp.width, h, profile), _feed(float(speed)))
-
-    # -- end -------------------------------------------------------------------------------------
-    em.retract()
-    if fan_on_layer is not None and fan_on_layer < len(layers):
-        em.line("M107 ; disable fan")
     if prusa:
-        em.line(";TYPE:Custom")
-    for line in end.strip("\n").splitlines():
-        em.line(line.rstrip())
-
-    mm = em.filament
-    cm3 = mm * filament_area(profile) / 1000.0
-    grams = cm3 * mat.density
-    return GcodeBody(
-        text="".join(em.chunks),
-        items=em.gcode_items(),
-        profile=profile,
-        comment_style=comment_style,
-        layer_count=len(layers),
-        layer_z=tuple(float(l.z_top) for l in layers),
-        layer_offsets=tuple(layer_offsets),
-        layer_times_s=tuple(layer_times),
-        slowed_layers=tuple(slowed),
-        filament_mm=mm,
-        filament_cm3=cm3,
-        filament_g=grams,
-        filament_cost=grams / 1000.0 * mat.cost,
-        bounds_min=(float(lo[0]), float(lo[1]), float(layers[0].z_top)),
-        bounds_max=(float(hi[0]), float(hi[1]), z_max),
-    )
+        em.line(";LAYER_CHANGE")
+        em.line(f";Z:{fmt_num(z)}")
+        em.line(f";HEIGHT:{fmt_num(h)}")
+    else:
+        em.line(f";LAYER:{li}")
+    em.reset_e()
+    if r.retract_on_layer_change:
+        em.retract()
+    if li == 1:
+        if mat.temperature != mat.first_layer_temperature and mat.temperature > 0:
+            for line in hotend_temperature_gcode(profile, mat.temperature, wait=False):
+                em.line(line)
+        if mat.bed_temperature != mat.first_layer_bed_temperature:
+            for line in bed_temperature_gcode(profile, mat.bed_temperature, wait=False):
+                em.line(line)
+    if fan_on_layer is not None and li == fan_on_layer:
+        em.line(fan_gcode(cool.fan_speed))
+    if not row:
+        em.move_z(z)
+    last_type = last_width = None
+    for pp, speed, (d, retracting) in zip(row, speeds, travels):
+        start_xy = pp.pts[0]
+        hop = 0.0
+        if em.x is None or d > _XY_EPS:
+            if retracting:
+                em.retract()
+                hop = r.z_hop
+            # the layer's own Z move happens here, before the first travel (lifted when hopping)
+            em.move_z(z + hop, "lift Z" if hop > 0 else "")
+            em.travel(float(start_xy[0]), float(start_xy[1]))
+        em.move_z(z, "restore layer Z" if hop > 0 else "")
+        em.unretract()
+        if types[pp.kind] != last_type:
+            em.line(f";TYPE:{types[pp.kind]}")
+            last_type = types[pp.kind]
+        if prusa and pp.width != last_width:
+            em.line(f";WIDTH:{fmt_num(pp.width)}")
+            last_width = pp.width
+        em.extrude(pp.pts, pp.seg, e_per_mm(pp.width, h, profile), _feed(float(speed)))
+    return seconds, was_slowed
 
 
 # ---------------------------------------------------------------------------------------------

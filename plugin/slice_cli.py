@@ -31,6 +31,9 @@ def build_slice_parser() -> argparse.ArgumentParser:
     parser.add_argument("--support", choices=("none", "buildplate", "everywhere"), default=None,
                         help="support material (sets print.support; default: the profile's, normally none). "
                              "With supports on, symmetric optimal orientations are compared by build time")
+    parser.add_argument("--jobs", "-j", type=int, default=None, metavar="N",
+                        help="worker processes for planning the layers (default: $STL2GCODE_JOBS, else the usable "
+                             "CPUs; 1 = none). The G-code is the same for any N")
     add_analysis_options(parser)
     return parser
 
@@ -121,7 +124,7 @@ def _candidate_doc(c: dict, result, chosen: bool) -> dict:
 
 
 def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptive", layer_height: float | None = None,
-               comment_style: str = "prusaslicer", progress: bool | None = None) -> dict:
+               comment_style: str = "prusaslicer", progress: bool | None = None, jobs: int | None = None) -> dict:
     """Analyse `stl_path`, slice it with `profile` and write G-code to `out_path`.
 
     With supports on (profile print.support not "none"), an optimised orientation and several
@@ -149,7 +152,8 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
         for k, c in enumerate(candidates):
             an = analysis if k == 0 else reoriented(analysis, c["theta_x"], c["theta_y"], c["rotation"], c["wve"])
             table = _table_for(an, layers, layer_height, options)
-            runs.append((an, make_gcode(an.oriented, table, profile, None, comment_style, _header(an, layers), progress)))
+            runs.append((an, make_gcode(an.oriented, table, profile, None, comment_style, _header(an, layers), progress,
+                                        jobs)))
         best, reason = _choose([r for _, r in runs])
         analysis, result = runs[best]
         if out_path is not None:
@@ -161,7 +165,8 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
             reason += f" (the first {MAX_CANDIDATES} of {len(every)} candidates, by WVE)"
     else:
         table = _table_for(analysis, layers, layer_height, options)
-        result = make_gcode(analysis.oriented, table, profile, out_path, comment_style, _header(analysis, layers), progress)
+        result = make_gcode(analysis.oriented, table, profile, out_path, comment_style, _header(analysis, layers), progress,
+                            jobs)
         o = analysis.orientation
         first = {"theta_x": o.theta_x, "theta_y": o.theta_y, "build_direction": o.build_direction, "wve": o.wve}
         cand_docs = [_candidate_doc(first, result, True)]
@@ -188,10 +193,13 @@ def run_slice(args) -> int:
 
     if not args.output.lower().endswith((".gcode", ".gco", ".g")):
         raise UserError(f"-o {args.output}: the output should be a .gcode file")
+    if args.jobs is not None and args.jobs < 1:
+        raise UserError(f"--jobs {args.jobs}: give at least 1 (1 = plan the layers in this process)")
     overrides = list(args.overrides) + ([f"print.support={args.support}"] if getattr(args, "support", None) else [])
     profile = load_profile(args.profile, args.material, overrides, args.prusaslicer_config)
     options = analysis_options_for(args, profile)
-    doc = slice_file(args.stl, args.output, profile, options, args.layers, args.layer_height, args.comments)
+    doc = slice_file(args.stl, args.output, profile, options, args.layers, args.layer_height, args.comments,
+                     jobs=args.jobs)
     o, lay, g = doc["orientation"], doc["layers"], doc["gcode"]
     hours, rest = divmod(int(round(g["estimated_time_s"])), 3600)
     print(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "

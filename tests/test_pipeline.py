@@ -95,6 +95,14 @@ def test_same_input_same_bytes(tmp_path):
     assert a == b
 
 
+def test_worker_count_does_not_change_the_bytes(tmp_path, monkeypatch):
+    # bracket: 145 layers, 8 chunks; supports add the lazy interface step between planner and writer
+    one, _ = slice_part(tmp_path, "bracket", "--jobs", "1", "--support", "everywhere")
+    assert one == slice_part(tmp_path, "bracket", "--jobs", "2", "--support", "everywhere")[0]
+    monkeypatch.setenv("STL2GCODE_JOBS", "3")
+    assert one == slice_part(tmp_path, "bracket", "--support", "everywhere")[0]
+
+
 def test_uniform_layers_and_cura_comments(tmp_path):
     text, doc = slice_part(tmp_path, "blind_hole_block", "--layers", "uniform", "--layer-height", "0.2",
                            "--comments", "cura", "--orient", "keep")
@@ -128,6 +136,7 @@ def big_box(tmp_path):
         (["--set", "print.perimeterz=3"], "perimeterz"),
         (["--set", "print.perimeters=three"], "perimeters"),
         (["--orient", "sideways"], "--orient"),
+        (["--jobs", "0"], "--jobs"),
     ],
 )
 def test_bad_options_fail_cleanly(tmp_path, capsys, args, message):
