@@ -344,30 +344,39 @@ class _WindowIntersection:
     """Intersections of `items[lo..hi]` for windows whose ends only move forward.
 
     The two-stack sliding-window aggregate: each item enters and leaves once, so a sweep over all
-    layers costs about three intersections per layer instead of one per layer in the window.
+    layers costs about three intersections per layer instead of one per layer in the window. The
+    intersections are pyclipper's on integer paths (several times faster than shapely's on these
+    outlines); each item is converted once, each answer once back to shapely.
     """
 
     def __init__(self, items: list[BaseGeometry]):
         self.items = items
+        self.paths: dict[int, list] = {}  # item index -> its clipper paths
         self.lo, self.hi = 0, -1  # current window, inclusive
-        self.front: list[BaseGeometry] = []  # front[-1] = ∩ items[lo..mid]
-        self.back: BaseGeometry | None = None  # ∩ items[mid+1..hi]
+        self.front: list[list] = []  # front[-1] = ∩ items[lo..mid], clipper paths
+        self.back: list | None = None  # ∩ items[mid+1..hi]
         self.mid = -1
 
-    @staticmethod
-    def _meet(a: BaseGeometry, b: BaseGeometry) -> BaseGeometry:
-        if a.is_empty:
-            return a
-        if b.is_empty:
-            return b
-        return a.intersection(b)
+    def _item(self, index: int) -> list:
+        if index not in self.paths:
+            self.paths[index] = _geom_paths(self.items[index])
+        return self.paths[index]
 
-    def query(self, lo: int, hi: int) -> BaseGeometry:
+    @staticmethod
+    def _meet(a: list, b: list) -> list:
+        if not a or not b:
+            return []
+        clipper = pyclipper.Pyclipper()
+        clipper.AddPaths(a, pyclipper.PT_SUBJECT, True)
+        clipper.AddPaths(b, pyclipper.PT_CLIP, True)
+        return clipper.Execute(pyclipper.CT_INTERSECTION, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
+
+    def query(self, lo: int, hi: int) -> MultiPolygon:
         if lo > self.hi or lo < self.lo or hi < self.hi:
             self.lo, self.hi, self.front, self.back, self.mid = lo, lo - 1, [], None, lo - 1
         while self.hi < hi:
             self.hi += 1
-            item = self.items[self.hi]
+            item = self._item(self.hi)
             self.back = item if self.back is None else self._meet(self.back, item)
         while self.lo < lo:
             if not self.front:
@@ -377,16 +386,18 @@ class _WindowIntersection:
         if not self.front and self.back is None:
             raise AssertionError("empty window")
         if not self.front:
-            return self.back
-        if self.back is None:
-            return self.front[-1]
-        return self._meet(self.front[-1], self.back)
+            paths = self.back
+        elif self.back is None:
+            paths = self.front[-1]
+        else:
+            paths = self._meet(self.front[-1], self.back)
+        return _tree(paths) if paths else MultiPolygon()
 
     def _transfer(self) -> None:
         aggregate = None
         stack = []
         for index in range(self.hi, self.mid, -1):
-            item = self.items[index]
+            item = self._item(index)
             aggregate = item if aggregate is None else self._meet(item, aggregate)
             stack.append(aggregate)
         self.front = stack

@@ -185,7 +185,8 @@ def test_window_intersection_matches_brute_force():
         expected = items[lo]
         for item in items[lo + 1 : hi + 1]:
             expected = expected.intersection(item)
-        assert window.query(lo, hi).symmetric_difference(expected).area < 1e-9
+        # pyclipper works on a 1 nm grid: ≤ 0.5 nm × the perimeter (< 40 mm) of area may differ
+        assert window.query(lo, hi).symmetric_difference(expected).area < 2e-5
 
 
 def test_bridge_over_overhang():
