@@ -224,24 +224,39 @@ def offset(geom: BaseGeometry, delta: float, join: str = "round") -> MultiPolygo
 
 
 def inset(geom: BaseGeometry, distance: float, thin: float) -> MultiPolygon:
-    """Shrink by `distance` and drop parts narrower than 2 · `thin`.
+    """Shrink by `distance` and drop parts narrower than 2 · `thin` (see `_inset_paths`)."""
+    result = _inset_paths(_geom_paths(geom), distance, thin)
+    return _tree(result) if result else MultiPolygon()
+
+
+def _inset_paths(paths: list, distance: float, thin: float) -> list:
+    """Clipper paths (outer CCW, holes CW) shrunk by `distance` mm, parts narrower than 2 · `thin` dropped.
 
     offset2 (shrink by d + thin with round joins, grow by thin with mitre joins) removes the thin
     parts and keeps convex corners sharp; intersecting with the plain shrink by d removes the
     mitre spikes the grow step makes where a thin part was cut off, so every point stays at least
-    `distance` inside.
+    `distance` inside. Stays in clipper paths, so successive perimeters need no shapely round trip.
     """
-    paths = _geom_paths(geom)
     if thin <= 0:
-        return _offset_tree(paths, -distance, pyclipper.JT_ROUND)
+        return _offset_paths(paths, -distance, pyclipper.JT_ROUND)
     shrunk = _offset_paths(paths, -(distance + thin), pyclipper.JT_ROUND)
     if not shrunk:
-        return MultiPolygon()
+        return []
     opened = _offset_paths(shrunk, thin, pyclipper.JT_MITER)
     plain = _offset_paths(paths, -distance, pyclipper.JT_ROUND)
     if not opened or not plain:
-        return MultiPolygon()
-    return _tree(opened, plain, pyclipper.CT_INTERSECTION)
+        return []
+    clipper = pyclipper.Pyclipper()
+    clipper.AddPaths(opened, pyclipper.PT_SUBJECT, True)
+    clipper.AddPaths(plain, pyclipper.PT_CLIP, True)
+    result = clipper.Execute(pyclipper.CT_INTERSECTION, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
+    result = pyclipper.CleanPolygons(result, CLEAN_DISTANCE * CLIPPER_SCALE)
+    return [path for path in result if len(path) >= 3]
+
+
+def _path_rings(paths: list) -> list[np.ndarray]:
+    """Closed rings (K, 2) in mm of clipper paths, orientation kept (outer CCW, holes CW)."""
+    return [np.asarray(path, dtype=np.float64) / CLIPPER_SCALE for path in paths]
 
 
 def _multi(geom: BaseGeometry | None) -> MultiPolygon:
@@ -316,7 +331,7 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
     ext_sp = bead_spacing(ext_w, height, params.perimeter_overlap)
     per_sp = bead_spacing(per_w, height, params.perimeter_overlap)
     loops: list[list[np.ndarray]] = []
-    region: BaseGeometry = outline
+    region = _geom_paths(outline)  # clipper paths of the current perimeter's centreline region
     last_spacing = 0.0
     for depth in range(params.perimeters):
         if depth == 0:
@@ -325,14 +340,15 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
             step, bead = (ext_sp + per_sp) / 2.0, per_w
         else:
             step, bead = per_sp, per_w
-        inner = inset(region, step, THIN_FRACTION * bead)
-        if inner.is_empty:
+        inner = _inset_paths(region, step, THIN_FRACTION * bead)
+        if not inner:
             break
         region = inner
-        loops.append(_rings(region))
+        loops.append(_path_rings(region))
         last_spacing = ext_sp if depth == 0 else per_sp
     if loops:  # `region` is the innermost perimeter's centreline region
-        infill_area = inset(region, (last_spacing / 2.0 + solid_w / 2.0) * (1.0 - params.infill_overlap), 0.0)
+        infill = _inset_paths(region, (last_spacing / 2.0 + solid_w / 2.0) * (1.0 - params.infill_overlap), 0.0)
+        infill_area = _tree(infill) if infill else MultiPolygon()
     elif params.perimeters == 0:
         infill_area = inset(outline, solid_w / 2.0, 0.0)
     else:
