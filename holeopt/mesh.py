@@ -146,21 +146,26 @@ def _looks_binary(data: bytes) -> bool:
 
 
 def _parse_ascii(data: bytes, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """ASCII STL through numpy-stl, after checking the 'solid' header it does not check itself."""
-    import io
-    import logging
-
-    import stl
-    from stl import mesh as stl_mesh
-
+    """ASCII STL (`solid … facet normal nx ny nz outer loop vertex x y z ×3 endloop endfacet … endsolid`),
+    tokenised and converted in numpy (importing numpy-stl alone takes longer than this)."""
     if not data.lstrip()[:5].lower() == b"solid":
         raise UserError(f"{label}: not an STL file (neither binary STL nor ASCII 'solid ...')")
-    logging.getLogger("stl").setLevel(logging.CRITICAL)
+    tokens = np.array(data.lower().split())
+    vertex = np.flatnonzero(tokens == b"vertex")
+    normal = np.flatnonzero(tokens == b"normal")
+    facets = int(np.count_nonzero(tokens == b"facet"))
+    if len(vertex) != 3 * facets or len(normal) != facets or int(np.count_nonzero(tokens == b"endfacet")) != facets:
+        raise UserError(f"{label}: malformed ASCII STL ({facets} facets, {len(vertex)} vertices, {len(normal)} normals; "
+                        "every facet needs one normal and three vertices); re-export the part")
+    if facets and (vertex[-1] + 3 >= len(tokens) or normal[-1] + 3 >= len(tokens)):
+        raise UserError(f"{label}: malformed ASCII STL (the file ends inside a facet); re-export the part")
     try:
-        parsed = stl_mesh.Mesh.from_file(label, fh=io.BytesIO(data), mode=stl.Mode.ASCII, speedups=False)
-    except Exception as exc:  # numpy-stl raises assorted types for malformed text
-        raise UserError(f"{label}: malformed ASCII STL ({str(exc).splitlines()[0][:80]}); re-export the part") from None
-    return parsed.vectors.astype(np.float64), parsed.normals.astype(np.float64)
+        corners = tokens[vertex[:, None] + np.arange(1, 4)].astype(np.float64)
+        normals = tokens[normal[:, None] + np.arange(1, 4)].astype(np.float64)
+    except ValueError:
+        raise UserError(f"{label}: malformed ASCII STL (a vertex or normal is not three numbers); re-export the part") from None
+    # float32 like binary STL, numpy-stl, PrusaSlicer and Cura: the same part gives the same mesh either way
+    return corners.astype(np.float32).astype(np.float64).reshape(-1, 3, 3), normals.reshape(-1, 3)
 
 
 def mesh_from_triangles(

@@ -70,6 +70,10 @@ def test_welding_merges_float32_noise_but_not_distinct_points():
         (b"", "empty"),
         (b"hello, this is not a mesh at all" * 3, "not an STL"),
         (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0\n", "malformed ASCII STL"),
+        (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 one 0\nendloop\nendfacet\n",
+         "not three numbers"),
+        (b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\n", "malformed"),
+        (b"solid x\nendsolid x\n", "zero facets"),
         (b"\0" * 80 + struct.pack("<I", 0), "zero facets"),
     ],
 )
@@ -79,6 +83,26 @@ def test_bad_files_give_one_line_errors(tmp_path, content, message):
     with pytest.raises(UserError, match=message) as info:
         load_stl(path)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["x-end-idler.stl", "z-axis-top.stl", "endstop-block.stl"])
+def test_ascii_models_read_as_numpy_stl_reads_them(name):
+    from tests.conftest import MODELS
+
+    path = MODELS / name
+    if not path.exists():
+        pytest.skip(f"{path} not found (../shared/models is not beside the repo)")
+    import io
+
+    import stl
+    from stl import mesh as npstl
+
+    from holeopt.mesh import parse_stl_bytes
+
+    data = path.read_bytes()
+    triangles, _ = parse_stl_bytes(data, name)
+    reference = npstl.Mesh.from_file(name, fh=io.BytesIO(data), mode=stl.Mode.ASCII, speedups=False)
+    np.testing.assert_array_equal(triangles, reference.vectors.astype(np.float64))
 
 
 def test_missing_file_and_folder(tmp_path):
