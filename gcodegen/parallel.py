@@ -17,8 +17,9 @@ from typing import Any
 
 from holeopt.errors import UserError
 
-#: layers go in chunks of at least this many layers, and at most PLAN_CHUNKS chunks
-MIN_CHUNK_LAYERS = 16
+#: layers go in PLAN_CHUNKS chunks of at least this many layers (few heavy layers still spread over the
+#: workers; each chunk restarts the skin windows, a few intersections)
+MIN_CHUNK_LAYERS = 2
 PLAN_CHUNKS = 8
 
 _SHARED: tuple[Callable, Any] | None = None  # (function, input) of the running imap_chunks, for forked workers

@@ -445,7 +445,7 @@ def _same_paths(a, b):
 
 
 def test_worker_processes_do_not_change_the_paths():
-    # 61 layers → 4 chunks of 16; supports and a brim exercise every per-layer step in the workers
+    # 61 layers → 8 chunks of 8; supports and a brim exercise every per-layer step in the workers
     polys, tops, heights = stepped_part()
     support = [mp(box(-12, 0, -2, 10))] * len(polys)
     params = RegionParams(brim_width=2.0)
