@@ -632,21 +632,29 @@ def _order_items(items: list[_Item], position: np.ndarray, nearest_seam: bool) -
     return out, position
 
 
+#: below this many (ring vertex, target) pairs the nearest target is found by brute force, above by an STRtree
+BRUTE_FORCE_PAIRS = 200_000
+
+
 def _nearest_vertices(rings: list[np.ndarray], targets: np.ndarray) -> list[tuple[int, float]]:
     """Per ring (index of its vertex nearest to any of `targets` (M, 2), that squared distance); first
-    vertex on ties. One STRtree query for all rings, so a layer with many holes costs n log n, not n²."""
+    vertex on ties. All rings at once: brute force for small layers, one STRtree query for large ones
+    (a layer with many holes costs n log n, not n²)."""
     if not rings:
         return []
-    tree = shapely.STRtree(shapely.points(targets))
     vertices = np.concatenate(rings)
-    found, dist = tree.query_nearest(shapely.points(vertices), return_distance=True, all_matches=False)
-    nearest = np.empty(len(vertices))
-    nearest[found[0]] = dist
+    if len(vertices) * len(targets) <= BRUTE_FORCE_PAIRS:
+        nearest = ((vertices[:, None, :] - targets[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    else:
+        tree = shapely.STRtree(shapely.points(targets))
+        found, dist = tree.query_nearest(shapely.points(vertices), return_distance=True, all_matches=False)
+        nearest = np.empty(len(vertices))
+        nearest[found[0]] = dist**2
     out = []
     start = 0
     for ring in rings:
         v = int(np.argmin(nearest[start : start + len(ring)]))
-        out.append((v, float(nearest[start + v]) ** 2))
+        out.append((v, float(nearest[start + v])))
         start += len(ring)
     return out
 
