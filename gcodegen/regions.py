@@ -3,6 +3,9 @@
 Input: the layer outlines from `gcodegen.slicing.slice_mesh` (one MultiPolygon per layer) and the
 layer table (tops, heights). Output: one `gcodegen.toolpath.LayerPaths` per layer, paths in print
 order. All geometry is whole-layer pyclipper offsets and shapely booleans; loops over layers only.
+Perimeters, skins, infill and support lines are planned in chunks of layers in forked worker
+processes (`gcodegen.parallel`); seams, island order and the nearest-neighbour order need the
+previous layer and are done in the calling process as the chunks arrive (`iter_layers`).
 
 Perimeters (as PrusaSlicer's classic PerimeterGenerator). Extrusions have a stadium cross-section
 (a w × h rectangle with semicircular ends); neighbouring beads are spaced
