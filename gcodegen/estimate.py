@@ -646,7 +646,7 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
                     v = words[k] * scale
                     rel = rel_xyz or (a == 3 and rel_e)
                     target[a] = (pos[a] + v) if rel else (v + off[a])
-            pts = _arc_points(pos, target, words, scale, cu in ("G2", "G02"), feed)
+            pts = arc_points(pos, target, words, scale, cu in ("G2", "G02"), feed)
             if lim_dirty:
                 limit_rows.append(list(lim))
                 lim_id = len(limit_rows) - 1
@@ -886,8 +886,14 @@ def _parse(text_or_lines, limits: MachineLimits, flavor: str, planner: str) -> _
     )
 
 
-def _arc_points(pos, target, words, scale, clockwise, feed) -> list[list[float]]:
-    """End points of the straight segments a Marlin 2 firmware cuts a G2/G3 arc into."""
+def arc_points(pos, target, words, scale, clockwise, feed) -> list[list[float]]:
+    """End points of the straight segments a Marlin 2 firmware cuts a G2/G3 arc into.
+
+    pos, target: (4,) X, Y, Z, E before and after the arc (machine coordinates, mm); words: the
+    line's letters (I, J centre offsets from the start, or R); scale: mm per unit (G20: 25.4);
+    feed: mm/s (0: the default). Returns the segment end points [x, y, z, e], target last; Z and
+    E run linearly along the arc.
+    """
     sx, sy = pos[0], pos[1]
     ex, ey = target[0], target[1]
     if "R" in words:

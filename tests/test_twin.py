@@ -186,3 +186,41 @@ def test_prusaslicer_gcode(tmp_path):
     assert res.dev_max < 0.15
     print(format_table({"gcode": str(out), "warnings": [], "print": {"layers": solid.count, "layer_height_min": 0.2, "layer_height_max": 0.2,
                                                                     "extrusion_moves": paths.count, "filament_mm": paths.e.sum(), "width_median": 0.45}}))
+
+
+def _arc_ring_gcode(r=4.0, w=0.45, h=0.2, layers=10, rings=3, cx=100.0, cy=100.0, clockwise=True, form="IJ"):
+    """The rings of vertical_hole_gcode, each as two G2 (or G3) half circles, centres given by I/J or R.
+
+    (No slicer here writes arcs: PrusaSlicer 2.5 and Cura 4.13 have no arc fitting.)"""
+    lines = ["G90", "M83", "G28"]
+    z = 0.0
+    for _ in range(layers):
+        z = round(z + h, 6)
+        lines += [";LAYER_CHANGE", f";Z:{z}", f";HEIGHT:{h}", f"G0 Z{z}", ";TYPE:Perimeter", f";WIDTH:{w:.4f}"]
+        for k in range(rings):
+            rad = r + w / 2 + k * w
+            e_half = _e_for(np.pi * rad, w, h)
+            cmd = "G2" if clockwise else "G3"
+            centre = (f"I{-rad:.5f} J0", f"I{rad:.5f} J0") if form == "IJ" else (f"R{rad:.5f}", f"R{rad:.5f}")
+            lines += [f"G0 X{cx + rad:.5f} Y{cy:.5f}",
+                      f"{cmd} X{cx - rad:.5f} Y{cy:.5f} {centre[0]} E{e_half:.6f}",
+                      f"{cmd} X{cx + rad:.5f} Y{cy:.5f} {centre[1]} E{e_half:.6f}"]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("clockwise, form", [(True, "IJ"), (False, "IJ"), (True, "R"), (False, "R")])
+def test_arcs_print_like_the_same_circles_as_lines(clockwise, form):
+    r = 4.0
+    arcs = parse_gcode(_arc_ring_gcode(r=r, clockwise=clockwise, form=form))
+    assert not arcs.warnings and arcs.count > 10 * 3 * 20  # each half circle cut into many chords
+    ring_radii = r + 0.45 / 2 + 0.45 * np.arange(3)
+    assert arcs.e.sum() == pytest.approx(10 * sum(2 * _e_for(np.pi * rad, 0.45, 0.2) for rad in ring_radii), rel=1e-6)
+    chord_ends = np.hypot(arcs.end[:, 0] - 100, arcs.end[:, 1] - 100)
+    assert np.abs(chord_ends[:, None] - ring_radii[None, :]).min(axis=1).max() < 1e-6  # every chord ends on its ring
+    solid = reconstruct(arcs)
+    res = measure_holes(solid, [[100, 100, 1.0]], [[0, 0, 1]], [2 * r], [2.0])[0]
+    lines = measure_holes(reconstruct(parse_gcode(vertical_hole_gcode(r=r, layers=10, rings=3))),
+                          [[100, 100, 1.0]], [[0, 0, 1]], [2 * r], [2.0])[0]
+    assert abs(res.d_inscribed - 2 * r) < 0.03 and abs(res.d_inscribed - lines.d_inscribed) < 0.02
+    assert res.dev_max < 0.03
+

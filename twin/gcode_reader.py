@@ -5,7 +5,7 @@ G0/G1 move that extrudes (E grows while XY moves); everything geometric happens 
 Understood comments: ``;TYPE:``, ``;WIDTH:``, ``;HEIGHT:``, ``;Z:``, ``;LAYER_CHANGE`` (PrusaSlicer,
 ours) and ``;LAYER:n`` (Cura); ``; filament_diameter = d`` (PrusaSlicer config block) and Cura's
 ``;Filament Diameter`` style headers give the filament diameter when the caller does not.
-G2/G3 arcs are counted and skipped (a warning says so).
+G2/G3 arcs are cut into the chords a Marlin 2 firmware prints (gcodegen.estimate.arc_points).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcodegen.estimate import arc_points
 from holeopt.errors import UserError
 
 _WORD_RE = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
@@ -101,7 +102,6 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
     append = rows.append
     gcode_lines = 0
     moves = 0
-    arcs = 0
     nlines = 0
     findall = _WORD_RE.findall
     for nlines, raw in enumerate(text.splitlines(), 1):
@@ -174,19 +174,27 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
                 if not named or letter in named:
                     pos[k] = 0.0
         elif cmd in ("G2", "G3"):
-            arcs += 1
-            for letter, value in words[1:]:  # keep the state right even though the arc is not drawn
+            moves += 1
+            new = pos[:]
+            letters = {}
+            for letter, value in words[1:]:
+                letters[letter.upper()] = float(value)
                 k = "XYZE".find(letter.upper())
                 if k >= 0:
-                    pos[k] = pos[k] + float(value) if (rel_e if k == 3 else rel_xyz) else float(value)
+                    new[k] = pos[k] + float(value) if (rel_e if k == 3 else rel_xyz) else float(value)
+            # the chords the firmware prints (Marlin 2's segmentation, as the estimator uses)
+            start = pos
+            for point in arc_points(pos, new, letters, 1.0, cmd == "G2", 0.0):
+                de = point[3] - start[3]
+                if de > 1e-9 and (abs(point[0] - start[0]) > 1e-6 or abs(point[1] - start[1]) > 1e-6):
+                    append((start[0], start[1], start[2], point[0], point[1], point[2], de, width, height, type_id, layer))
+                start = point
+            pos = new
     if gcode_lines == 0:
         raise UserError(f"{source}: no G-code commands found; is this a .gcode file?")
     if not rows:
         raise UserError(f"{source}: the G-code has no extrusion moves (E never grows while XY moves); nothing to reconstruct")
     a = np.asarray(rows, dtype=np.float64)
-    warnings = []
-    if arcs:
-        warnings.append(f"{arcs} G2/G3 arc moves skipped (disable arc fitting in the slicer for a complete twin)")
     return Toolpaths(
         start=np.ascontiguousarray(a[:, 0:3]),
         end=np.ascontiguousarray(a[:, 3:6]),
@@ -200,7 +208,7 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
         source=source,
         lines=nlines,
         moves=moves,
-        warnings=tuple(warnings),
+        warnings=(),
     )
 
 
