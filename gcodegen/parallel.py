@@ -49,8 +49,9 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
                 jobs: int) -> Iterator[Any]:
     """func(shared, lo, hi) for each chunk, yielded in chunk order as soon as each is done.
 
-    With jobs > 1 (and fork available) the chunks run in min(jobs, len(chunks)) forked processes
-    while the caller consumes the results; otherwise one after the other in this process.
+    With jobs > 1 (and fork and process pools available) the chunks run in min(jobs, len(chunks))
+    forked processes while the caller consumes the results; otherwise one after the other in this
+    process, with the same results.
     """
     global _SHARED
     jobs = min(int(jobs), len(chunks))
@@ -62,8 +63,13 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
         for lo, hi in chunks:
             yield func(shared, lo, hi)
         return
+    try:
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+    except (OSError, NotImplementedError, ImportError):  # no semaphores here (e.g. a container without /dev/shm)
+        for lo, hi in chunks:
+            yield func(shared, lo, hi)
+        return
     _SHARED = (func, shared)
-    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
     try:
         yield from pool.map(_run_chunk, chunks)
     except BrokenProcessPool:

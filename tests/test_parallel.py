@@ -59,3 +59,16 @@ def test_a_dead_worker_is_an_error_not_a_hang():
 
 def test_nested_use_runs_the_inner_work_in_the_worker():
     assert [r for part in imap_chunks(_nested, None, [(0, 3), (3, 6)], 2) for r in part] == [3, 12]
+
+
+def test_without_process_pools_the_work_runs_here(monkeypatch):
+    import gcodegen.parallel as parallel
+
+    def no_semaphores(*args, **kwargs):
+        raise OSError(38, "Function not implemented")  # what sem_open gives without /dev/shm
+
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", no_semaphores)
+    data = list(range(20))
+    results = list(imap_chunks(_squares, data, layer_chunks(len(data)), 2))
+    assert [v for values, _ in results for v in values] == [i * i for i in data]
+    assert {pid for _, pid in results} == {os.getpid()}
