@@ -387,8 +387,12 @@ def cura_run(tmp_path_factory):
     part.save(str(tmp / "part.stl"))
     cura_dir = home / ".local" / "share" / "cura" / "4.13"
     assert cura_install.main(["--cura-dir", str(cura_dir), "--command", _stl2gcode()]) == 0
+    gcode = tmp / "part.gcode"  # for Cura's G-code reader: Cura-style comments, the Ender-3 of the self-test
+    subprocess.run([_stl2gcode(), str(tmp / "part.stl"), "-o", str(gcode), "--comments", "cura", "--profile", "ender3",
+                    "--summary", str(tmp / "part.json")], check=True, capture_output=True)
     env = dict(os.environ, HOME=str(home), STL2GCODE_CURA_SELFTEST=str(tmp / "part.stl"),
-               STL2GCODE_CURA_SELFTEST_OUT=str(out), XDG_DATA_HOME=str(home / ".local" / "share"),
+               STL2GCODE_CURA_SELFTEST_OUT=str(out), STL2GCODE_CURA_SELFTEST_GCODE=str(gcode),
+               XDG_DATA_HOME=str(home / ".local" / "share"),
                XDG_CONFIG_HOME=str(home / ".config"), XDG_CACHE_HOME=str(home / ".cache"), PATH="/usr/bin:/bin")
     env.pop("PYTHONPATH", None)
     env.pop("VIRTUAL_ENV", None)
@@ -410,7 +414,8 @@ def cura_run(tmp_path_factory):
                 proc.wait(10)
     log = cura_dir / "cura.log"
     assert log.exists(), "Cura wrote no log"
-    return {"tmp": tmp, "out": out, "log": log.read_text(encoding="utf-8", errors="replace"), "part": tmp / "part.stl"}
+    return {"tmp": tmp, "out": out, "log": log.read_text(encoding="utf-8", errors="replace"), "part": tmp / "part.stl",
+            "summary": json.loads((tmp / "part.json").read_text())}
 
 
 def test_cura_loads_the_plugin_without_errors(cura_run):
@@ -449,3 +454,14 @@ def test_cura_settings_and_postprocessing(cura_run):
         assert "Cura's G-code was replaced" in cura_run["log"]
     else:  # the pipeline failed: Cura's G-code kept, and a message says why
         assert "Cura's G-code was kept" in cura_run["log"]
+
+
+def test_cura_gcode_reader_sees_our_layers_and_features(cura_run):
+    # Cura's own G-code reader (File > Open, the preview's layer view) on our --comments cura output
+    preview = json.loads((cura_run["out"] / "gcode_preview.json").read_text())
+    assert preview["ok"], preview
+    assert preview["layers"] == cura_run["summary"]["gcode"]["layers"]
+    # LayerPolygon types: 1 outer wall, 2 inner walls, 3 skin, 5 skirt, 6 infill — each coloured by the view
+    types = {int(k): v for k, v in preview["line_types"].items()}
+    for kind in (1, 2, 3, 5, 6):
+        assert types.get(kind, 0) > 0, (kind, types)

@@ -37,6 +37,7 @@ PREF_COMMAND = "stl2gcode_holes/command"
 PREF_EXTRA = "stl2gcode_holes/extra_slice_args"
 SELFTEST_ENV = "STL2GCODE_CURA_SELFTEST"          # path of an STL: load, select, orient, log, quit
 SELFTEST_OUT_ENV = "STL2GCODE_CURA_SELFTEST_OUT"  # folder for the self-test's JSON / TOML
+SELFTEST_GCODE_ENV = "STL2GCODE_CURA_SELFTEST_GCODE"  # optional: our G-code, read by Cura's G-code reader
 LOG_PREFIX = "stl2gcode-plugin:"
 
 
@@ -401,11 +402,35 @@ class StlToGcodeHolesPlugin(Extension):
                 if self._busy:
                     QTimer.singleShot(500, self._selftestStep)
                     return
+                if os.environ.get(SELFTEST_GCODE_ENV):
+                    self._selftestGcodePreview(os.environ[SELFTEST_GCODE_ENV])
                 self._selftestQuit()
         except Exception as exc:
             Logger.logException("e", "%s selftest failed", LOG_PREFIX)
             self._selftestLog("error", stage=self._selftest_stage, reason=f"{type(exc).__name__}: {exc}")
             self._selftestQuit()
+
+    def _selftestGcodePreview(self, path: str) -> None:
+        """Read `path` with Cura's own G-code reader (what File > Open and the preview use) and log the
+        layers and line types its layer view would draw."""
+        from UM.PluginRegistry import PluginRegistry
+
+        reader = PluginRegistry.getInstance().getPluginObject("GCodeReader")
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+        reader.preReadFromStream(text)  # picks the flavour parser from ;FLAVOR:, as File > Open does
+        node = reader.readFromStream(text, path)
+        layer_data = node.callDecoration("getLayerData") if node is not None else None
+        if layer_data is None:
+            self._selftestLog("gcode_preview", ok=False, reason="Cura's G-code reader gave no layer data")
+            return
+        layers = layer_data.getLayers()
+        types: Dict[str, int] = {}
+        for layer in layers.values():
+            for polygon in layer.polygons:
+                for kind, count in zip(*numpy.unique(numpy.asarray(polygon.types).reshape(-1), return_counts=True)):
+                    types[str(int(kind))] = types.get(str(int(kind)), 0) + int(count)
+        self._selftestLog("gcode_preview", ok=True, layers=len(layers), line_types=types)
 
     def _selftestRun(self) -> None:
         nodes = self._printableNodes()
