@@ -54,18 +54,8 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
     process, with the same results.
     """
     global _SHARED
-    jobs = min(int(jobs), len(chunks))
-    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
-        for lo, hi in chunks:
-            yield func(shared, lo, hi)
-        return
-    if _SHARED is not None:  # nested use: the inner work runs here
-        for lo, hi in chunks:
-            yield func(shared, lo, hi)
-        return
-    try:
-        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
-    except (OSError, NotImplementedError, ImportError):  # no semaphores here (e.g. a container without /dev/shm)
+    pool = _fork_pool(min(int(jobs), len(chunks)))
+    if pool is None:
         for lo, hi in chunks:
             yield func(shared, lo, hi)
         return
@@ -77,6 +67,17 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
     finally:
         pool.shutdown(wait=True, cancel_futures=True)  # on an error: no more chunks started
         _SHARED = None
+
+
+def _fork_pool(jobs: int) -> ProcessPoolExecutor | None:
+    """A pool of `jobs` forked workers, or None where the work should run in this process: one job,
+    no fork, inside a worker already (nested use), or no semaphores (e.g. a container without /dev/shm)."""
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods() or _SHARED is not None:
+        return None
+    try:
+        return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+    except (OSError, NotImplementedError, ImportError):
+        return None
 
 
 def _run_chunk(chunk: tuple[int, int]) -> Any:
