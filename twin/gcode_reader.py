@@ -135,7 +135,7 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
         if not words:
             continue
         cmd = words[0][0].upper() + str(int(float(words[0][1]))) if words[0][0] in "GMgm" else ""
-        if cmd in ("G1", "G0"):
+        if cmd in ("G1", "G0", "G2", "G3"):
             moves += 1
             new = pos[:]
             for letter, value in words[1:]:
@@ -147,9 +147,17 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
                     new[k] += v
                 else:
                     new[k] = v
-            de = new[3] - pos[3]
-            if de > 1e-9 and (abs(new[0] - pos[0]) > 1e-6 or abs(new[1] - pos[1]) > 1e-6):
-                append((pos[0], pos[1], pos[2], new[0], new[1], new[2], de, width, height, type_id, layer))
+            if cmd in ("G1", "G0"):
+                chords = (new,)
+            else:  # the chords a Marlin 2 firmware prints (its segmentation, as the estimator uses)
+                letters = {letter.upper(): float(value) for letter, value in words[1:]}
+                chords = arc_points(pos, new, letters, 1.0, cmd == "G2", 0.0)
+            start = pos
+            for end in chords:
+                de = end[3] - start[3]
+                if de > 1e-9 and (abs(end[0] - start[0]) > 1e-6 or abs(end[1] - start[1]) > 1e-6):
+                    append((start[0], start[1], start[2], end[0], end[1], end[2], de, width, height, type_id, layer))
+                start = end
             pos = new
         elif cmd == "G92":
             given = False
@@ -173,23 +181,6 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
             for k, letter in enumerate("XYZ"):
                 if not named or letter in named:
                     pos[k] = 0.0
-        elif cmd in ("G2", "G3"):
-            moves += 1
-            new = pos[:]
-            letters = {}
-            for letter, value in words[1:]:
-                letters[letter.upper()] = float(value)
-                k = "XYZE".find(letter.upper())
-                if k >= 0:
-                    new[k] = pos[k] + float(value) if (rel_e if k == 3 else rel_xyz) else float(value)
-            # the chords the firmware prints (Marlin 2's segmentation, as the estimator uses)
-            start = pos
-            for point in arc_points(pos, new, letters, 1.0, cmd == "G2", 0.0):
-                de = point[3] - start[3]
-                if de > 1e-9 and (abs(point[0] - start[0]) > 1e-6 or abs(point[1] - start[1]) > 1e-6):
-                    append((start[0], start[1], start[2], point[0], point[1], point[2], de, width, height, type_id, layer))
-                start = point
-            pos = new
     if gcode_lines == 0:
         raise UserError(f"{source}: no G-code commands found; is this a .gcode file?")
     if not rows:
