@@ -38,3 +38,15 @@ def require_program(name: str) -> str:
     if path is None:
         pytest.skip(f"{name} not on PATH (CI installs it with scripts/system-deps.sh)")
     return path
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """With STL2GCODE_NO_SKIPS set (CI, where every program and ../shared are present), a skipped
+    test is a failure: an integration test must not pass CI by not running."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.skipped and os.environ.get("STL2GCODE_NO_SKIPS") and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped, but STL2GCODE_NO_SKIPS is set: {reason}"
