@@ -87,116 +87,144 @@ def _rotation(angle: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _ring_edges(region: BaseGeometry) -> np.ndarray:
-    """(E, 2, 2) every edge of every ring (exteriors and holes) of `region`."""
-    rings = shapely.get_rings(shapely.get_parts(region))
-    coords, index = shapely.get_coordinates(rings, return_index=True)
-    same = index[1:] == index[:-1]  # consecutive points of one ring form an edge
-    return np.stack([coords[:-1][same], coords[1:][same]], axis=1)
+class _Rings:
+    """The rings (exteriors and holes) of a region, each with its arc-length table.
+
+    Attributes:
+        coords: per ring, (K + 1, 2) closed coordinates (first point repeated last), mm.
+        cum: per ring, (K + 1,) arc length from the first point to each point, mm.
+        edges: (E, 2, 2) every edge of every ring.
+        edge_ring: (E,) ring index of each edge.
+        edge_arc: (E,) arc length of each edge's start point on its ring, mm.
+    """
+
+    def __init__(self, region: BaseGeometry):
+        rings = shapely.get_rings(shapely.get_parts(region))
+        coords, index = shapely.get_coordinates(rings, return_index=True)
+        splits = np.flatnonzero(np.diff(index)) + 1
+        self.coords = np.split(coords, splits) if len(coords) else []
+        step = np.hypot(*np.diff(coords, axis=0).T)
+        same = index[1:] == index[:-1]  # consecutive points of one ring form an edge
+        step = np.where(same, step, 0.0)
+        arc = np.r_[0.0, np.cumsum(step)]  # running length over all rings; each ring starts where it is 0
+        start_arc = arc[np.r_[0, splits]] if len(coords) else np.zeros(0)
+        self.cum = [a - a[0] for a in np.split(arc, splits)] if len(coords) else []
+        self.edges = np.stack([coords[:-1][same], coords[1:][same]], axis=1)
+        self.edge_ring = index[:-1][same]
+        self.edge_arc = (arc[:-1] - start_arc[index[:-1]])[same] if len(coords) else np.zeros(0)
 
 
-def parallel_lines(region: BaseGeometry, angle: float, pitch: float) -> tuple[list[np.ndarray], np.ndarray]:
+@dataclass
+class ScanLines:
+    """Lattice lines clipped to a region, with where each end meets the region's boundary.
+
+    Attributes:
+        segments: (n, 2, 2) each segment's start and end, running in +direction of its line.
+        lattice: (n,) lattice index k of each segment's line.
+        ring: (n, 2) index (in `rings`) of the ring each end lies on.
+        arc: (n, 2) arc-length position of each end on that ring, mm.
+        rings: the region's rings.
+    """
+
+    segments: np.ndarray
+    lattice: np.ndarray
+    ring: np.ndarray
+    arc: np.ndarray
+    rings: _Rings
+
+
+def scan_lines(region: BaseGeometry, angle: float, pitch: float) -> ScanLines:
     """Lines at `angle` (radians, from +x) on the global lattice `k · pitch`, clipped to `region`.
 
     A scanline pass over all ring edges at once: in the frame where the lines are horizontal, each
     edge crosses the lattice lines its half-open y-range [y_lo, y_hi) spans; crossings sorted by
-    (line, x) pair up inside / outside (even-odd, exact for valid polygons with holes).
-
-    Returns (segments (2, 2) each, running in +direction of the line, lattice index k of each).
+    (line, x) pair up inside / outside (even-odd, exact for valid polygons with holes). Each
+    crossing keeps its edge, so a segment end knows its ring and arc position without a search.
     """
+    rings = _Rings(region)
     rot = _rotation(angle)
-    edges = _ring_edges(region) @ rot  # row-vector form of rot.T @ p, per endpoint
+    edges = rings.edges @ rot  # row-vector form of rot.T @ p, per endpoint
+    empty = ScanLines(np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
+                      np.zeros((0, 2)), rings)
     if len(edges) == 0:
-        return [], np.zeros(0, dtype=np.int64)
+        return empty
     y_a, y_b = edges[:, 0, 1], edges[:, 1, 1]
     lo, hi = np.minimum(y_a, y_b), np.maximum(y_a, y_b)
     k_first = np.ceil(lo / pitch).astype(np.int64)
     k_last = np.ceil(hi / pitch).astype(np.int64) - 1  # half-open: a line through the top vertex is not crossed
     count = np.maximum(k_last - k_first + 1, 0)
     if count.sum() == 0:
-        return [], np.zeros(0, dtype=np.int64)
+        return empty
     edge = np.repeat(np.arange(len(edges)), count)
     k = k_first[edge] + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count))
     y = k * pitch
     a, b = edges[edge, 0], edges[edge, 1]
     x = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
     order = np.lexsort((x, k))
-    k, x, y = k[order], x[order], y[order]
+    k, x, y, edge = k[order], x[order], y[order], edge[order]
     # pair crossings 0-1, 2-3, ... of each line (every line has an even number of crossings)
     starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
     rank = np.arange(len(k)) - np.repeat(starts, np.diff(np.r_[starts, len(k)]))
     first = np.flatnonzero(rank % 2 == 0)
     first = first[(first + 1 < len(k))]
     first = first[k[first + 1] == k[first]]
-    x0, x1, yk, kk = x[first], x[first + 1], y[first], k[first]
-    keep = (x1 - x0) > MIN_LINE_LENGTH
-    local = np.stack([np.column_stack([x0[keep], yk[keep]]), np.column_stack([x1[keep], yk[keep]])], axis=1)
+    first = first[(x[first + 1] - x[first]) > MIN_LINE_LENGTH]
+    ends = np.stack([first, first + 1], axis=1)  # (n, 2) crossing index of each end
+    local = np.stack([x[ends], y[ends]], axis=2)  # (n, 2, 2)
     segments = local @ rot.T  # back to the region's frame; x increases along +direction
-    return list(segments), kk[keep]
+    end_edge = edge[ends]
+    along = np.hypot(*(local - edges[end_edge, 0]).transpose(2, 0, 1))  # rotation keeps lengths
+    return ScanLines(segments, k[first], rings.edge_ring[end_edge], rings.edge_arc[end_edge] + along, rings)
 
 
-class _Boundary:
-    """The rings of a region with arc-length tables, for links that run along the boundary."""
+def parallel_lines(region: BaseGeometry, angle: float, pitch: float) -> tuple[list[np.ndarray], np.ndarray]:
+    """The segments of `scan_lines` ((2, 2) each, running in +direction of the line) and their lattice indices."""
+    scan = scan_lines(region, angle, pitch)
+    return list(scan.segments), scan.lattice
 
-    def __init__(self, region: BaseGeometry):
-        rings = []
-        for polygon in getattr(region, "geoms", [region]):
-            if polygon.geom_type != "Polygon" or polygon.is_empty:
-                continue
-            rings.append(polygon.exterior)
-            rings.extend(polygon.interiors)
-        self.rings = np.array([shapely.LineString(r.coords) for r in rings], dtype=object)
-        self.tree = shapely.STRtree(self.rings)  # nearest ring in O(log n), not a distance to every ring
-        self.coords = [np.asarray(r.coords) for r in rings]
-        self.cum = [np.r_[0.0, np.cumsum(np.hypot(*np.diff(c, axis=0).T))] for c in self.coords]
 
-    def path(self, a: np.ndarray, b: np.ndarray, max_length: float, tol: float = 1e-6) -> np.ndarray | None:
-        """Points from `a` to `b` along the ring both lie on (the shorter way), or None if longer than max_length."""
-        if len(self.rings) == 0:
-            return None
-        point = shapely.points(a)
-        k = int(np.min(self.tree.query_nearest(point, all_matches=True)))  # lowest index among ties
-        ring = self.rings[k]
-        if ring.distance(point) > tol or ring.distance(shapely.points(b)) > tol:
-            return None
-        length = self.cum[k][-1]
-        sa, sb = float(ring.project(shapely.points(a))), float(ring.project(shapely.points(b)))
-        ahead = (sb - sa) % length
-        behind = length - ahead
-        if min(ahead, behind) > max_length:
-            return None
-        cum, coords = self.cum[k][:-1], self.coords[k][:-1]
-        if ahead <= behind:
-            rel = (cum - sa) % length
-            inner = np.flatnonzero((rel > tol) & (rel < ahead - tol))
-            inner = inner[np.argsort(rel[inner])]
-        else:
-            rel = (sa - cum) % length
-            inner = np.flatnonzero((rel > tol) & (rel < behind - tol))
-            inner = inner[np.argsort(rel[inner])]
-        return np.vstack([a, coords[inner], b])
+def _boundary_path(rings: _Rings, ring: int, sa: float, sb: float, a: np.ndarray, b: np.ndarray,
+                   max_length: float, tol: float = 1e-6) -> np.ndarray | None:
+    """Points from `a` (arc position `sa`) to `b` (`sb`) along ring `ring`, the shorter way; None if
+    longer than `max_length`."""
+    cum, coords = rings.cum[ring], rings.coords[ring]
+    length = cum[-1]
+    ahead = (sb - sa) % length
+    behind = length - ahead
+    if min(ahead, behind) > max_length:
+        return None
+    cum, coords = cum[:-1], coords[:-1]
+    if ahead <= behind:
+        rel = (cum - sa) % length
+        inner = np.flatnonzero((rel > tol) & (rel < ahead - tol))
+    else:
+        rel = (sa - cum) % length
+        inner = np.flatnonzero((rel > tol) & (rel < behind - tol))
+    inner = inner[np.argsort(rel[inner])]
+    return np.vstack([a, coords[inner], b])
 
 
 def connect_zigzag(
-    segments: list[np.ndarray], lattice: np.ndarray, region: BaseGeometry, pitch: float,
+    scan: ScanLines, region: BaseGeometry, pitch: float,
     max_link: float | None = None, max_boundary_link: float | None = None,
 ) -> list[np.ndarray]:
     """Join parallel segments of adjacent lattice lines into zig-zag polylines.
 
     From the end of a segment on line k, the link goes to the nearest same-side end of an unused
     segment on line k + 1: straight when that is at most `max_link` long (default 2 · pitch) and
-    inside `region`, else along the region's boundary when that way is at most
+    inside `region`, else along the ring both ends lie on when that way is at most
     `max_boundary_link` (default 3 · pitch), as PrusaSlicer links its infill along the perimeter.
     That segment is then run backwards. Deterministic (segments taken by lattice index, then by
     position along the line).
     """
-    if not segments:
+    segments, lattice = scan.segments, scan.lattice
+    if len(segments) == 0:
         return []
     max_link = 2.0 * pitch if max_link is None else max_link
     max_boundary_link = 3.0 * pitch if max_boundary_link is None else max_boundary_link
     direction = segments[0][1] - segments[0][0]
     direction = direction / max(np.linalg.norm(direction), 1e-300)
-    pos = np.array([float(np.dot(s[0], direction)) for s in segments])
+    pos = segments[:, 0] @ direction
     order = np.lexsort((pos, lattice))
     by_line: dict[int, list[int]] = {}
     for index in order:
@@ -204,7 +232,6 @@ def connect_zigzag(
     with np.errstate(divide="ignore", invalid="ignore"):  # GEOS warns on zero-length sliver edges; the result is valid
         tolerant = region.buffer(1e-6, join_style="mitre")
     shapely.prepare(tolerant)
-    boundary = _Boundary(region)
     used = np.zeros(len(segments), dtype=bool)
     result = []
     for seed in order:
@@ -213,6 +240,7 @@ def connect_zigzag(
         used[seed] = True
         line = int(lattice[seed])
         points = [segments[seed][0], segments[seed][1]]
+        tail_end = (seed, 1)  # (segment, end) the polyline currently ends at
         forward = True  # the polyline currently runs along +direction
         while True:
             candidates = [c for c in by_line.get(line + 1, []) if not used[c]]
@@ -220,25 +248,28 @@ def connect_zigzag(
                 break
             tail = points[-1]
             # entering the next line at the end on the same side, then running the other way
-            entry = np.array([segments[c][1] if forward else segments[c][0] for c in candidates])
+            side = 1 if forward else 0
+            entry = segments[candidates, side]
             gaps = np.hypot(*(entry - tail).T)
             best = int(np.argmin(gaps))
             if gaps[best] > max(max_link, max_boundary_link):
                 break
+            chosen = candidates[best]
             link = None
             if gaps[best] <= max_link and tolerant.covers(shapely.linestrings(np.stack([tail, entry[best]]))):
                 link = [entry[best]]
-            else:
-                arc = boundary.path(tail, entry[best], max_boundary_link)
+            elif scan.ring[tail_end] == scan.ring[chosen, side]:
+                arc = _boundary_path(scan.rings, int(scan.ring[tail_end]), float(scan.arc[tail_end]),
+                                     float(scan.arc[chosen, side]), tail, entry[best], max_boundary_link)
                 if arc is not None:
                     link = list(arc[1:])
             if link is None:
                 break
-            chosen = candidates[best]
             used[chosen] = True
             seg = segments[chosen]
             points.extend(link[:-1])
             points.extend([seg[1], seg[0]] if forward else [seg[0], seg[1]])
+            tail_end = (chosen, 0 if forward else 1)
             forward = not forward
             line += 1
         result.append(np.array(points))
@@ -264,10 +295,10 @@ class Rectilinear:
         if region is None or spacing <= 0:
             return []
         angle = self.angle + (90.0 if self.alternate and layer_index % 2 else 0.0)
-        segments, lattice = parallel_lines(region, math.radians(angle), spacing)
+        scan = scan_lines(region, math.radians(angle), spacing)
         if self.connect:
-            return connect_zigzag(segments, lattice, region, spacing)
-        return segments
+            return connect_zigzag(scan, region, spacing)
+        return list(scan.segments)
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,11 @@ import pytest
 import shapely
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon, box
 
-from gcodegen.infill import Grid, Gyroid, Rectilinear, Triangles, total_length
-from gcodegen.regions import RegionParams, bead_spacing, offset, plan_layers
+from gcodegen.infill import Grid, Gyroid, Rectilinear, Triangles, scan_lines, total_length
+from gcodegen.regions import CLEAN_DISTANCE, RegionParams, bead_spacing, offset, plan_layers
+
+#: how far an offset boundary may be from the exact one: the vertex cleaning, plus 1 µm of chords
+BOUNDARY_TOLERANCE = CLEAN_DISTANCE + 1e-3
 from gcodegen.toolpath import KINDS
 from holeopt.errors import UserError
 
@@ -80,6 +83,19 @@ def test_perimeters_inside_outline_external_at_half_width():
     assert areas[0] < 0 < areas[1]
     hole_loops = [p for p in ext + inner if Point(20, 15).distance(Point(p.points[0])) < 6.0]
     assert len(hole_loops) == 2
+
+
+def test_hole_perimeters_have_no_more_vertices_than_the_hole():
+    """Round joins put two points on every vertex they turn; the cleaning must merge them again, or
+    every hole's loops (and its G-code lines) double."""
+    hole_vertices = 64  # quad_segs=16
+    polys, tops, heights = uniform(plate_with_hole())
+    layer = plan_layers(polys, tops, heights)[2]
+    loops = [p for p in layer.paths if p.kind in ("external_perimeter", "perimeter")]
+    around_hole = [p for p in loops if Point(20, 15).distance(LineString(p.points)) < 7.0]
+    assert len(around_hole) == 2
+    for loop in around_hole:
+        assert len(loop.points) <= hole_vertices + 2  # + the closing point and a seam split
 
 
 @pytest.mark.parametrize("count", [1, 3, 4])
@@ -214,7 +230,7 @@ def test_infill_inside_inner_perimeter_plus_overlap():
         fill = [p for p in layer.paths if p.kind.endswith("infill")]
         assert fill
         d = shapely.distance(outline.boundary, shapely.points(vertices(fill)))
-        assert d.min() >= reach - 2e-3
+        assert d.min() >= reach - BOUNDARY_TOLERANCE
         pts = vertices(fill)
         assert shapely.contains_xy(outline, pts[:, 0], pts[:, 1]).all()
         # anchoring: the infill reaches into the inner perimeter's bead (which ends at w/2 + sp + sp/2)
@@ -245,6 +261,16 @@ def test_connected_zigzag_inside():
     assert len(lines) < len(plain) / 3
     tolerant = region.buffer(1e-6)
     assert all(tolerant.covers(LineString(l)) for l in lines)
+
+
+def test_scan_line_ends_know_their_ring_and_arc_position():
+    region = box(0, 0, 30, 20).difference(Point(15, 10).buffer(4)).union(box(40, 0, 50, 10))
+    scan = scan_lines(region, math.radians(30), 0.7)
+    rings = shapely.get_rings(shapely.get_parts(region))
+    assert len(scan.segments) > 20 and set(np.unique(scan.ring)) == {0, 1, 2}
+    for (start, end), (ring_a, ring_b), (arc_a, arc_b) in zip(scan.segments, scan.ring, scan.arc):
+        assert LineString(rings[ring_a].coords).interpolate(arc_a).distance(Point(start)) < 1e-9
+        assert LineString(rings[ring_b].coords).interpolate(arc_b).distance(Point(end)) < 1e-9
 
 
 @pytest.mark.parametrize("pattern", [Grid(), Triangles(), Gyroid(), Rectilinear()])
@@ -298,7 +324,7 @@ def test_planner_patterns(pattern):
     assert sparse
     pts = vertices(sparse)
     d = shapely.distance(outline.boundary, shapely.points(pts))
-    assert d.min() >= infill_boundary_distance(0.2, RegionParams()) - 2e-3
+    assert d.min() >= infill_boundary_distance(0.2, RegionParams()) - BOUNDARY_TOLERANCE
 
 
 def test_skirt_at_distance_and_brim_width():
@@ -406,7 +432,9 @@ def test_bad_input():
 def test_offset_helper_round_trip():
     square = box(0, 0, 10, 10)
     grown = offset(square, 1.0)
-    assert abs(grown.area - (100 + 40 + math.pi)) < 1e-2
+    exact = 100 + 40 + math.pi
+    assert abs(grown.area - exact) < grown.length * BOUNDARY_TOLERANCE  # the boundary moves by at most that
+    assert grown.area < exact  # chords cut inside the round corners
     assert abs(offset(square, -1.0).area - 64.0) < 1e-9
 
 

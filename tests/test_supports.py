@@ -13,7 +13,7 @@ pytest.importorskip("manifold3d")
 
 from gcodegen.pipeline import make_gcode
 from gcodegen.profile import load_profile
-from gcodegen.regions import RegionParams, plan_layers
+from gcodegen.regions import CLEAN_DISTANCE, RegionParams, plan_layers
 from gcodegen.slicing import slice_mesh
 from gcodegen.supports import SupportPlan, support_regions
 from holeopt.errors import UserError
@@ -119,7 +119,7 @@ def test_xy_gap_holds_for_areas_and_paths():
             continue
         for region in (plan.regions[k], plan.interface[k]):
             if region is not None:
-                assert region.distance(outline) >= xy - 2e-3  # round-join chord tolerance
+                assert region.distance(outline) >= xy - CLEAN_DISTANCE - 1e-3  # vertex cleaning and round-join chords
         pts = [p.points for p in layer.paths if p.kind == "support"]
         if pts:
             pts = np.concatenate(pts)
