@@ -79,18 +79,11 @@ _XY_EPS = 5e-4  # half a unit of the 3rd decimal: points closer than this print 
 
 
 def generator_version() -> str:
-    """The installed stl2gcode version (importlib.metadata), else holeopt.__version__, else '0+unknown'."""
-    try:
-        from importlib.metadata import version
+    """The stl2gcode version (holeopt.__version__, which pyproject.toml reads; no package metadata
+    lookup, whose import costs 15 ms of every run)."""
+    from holeopt import __version__
 
-        return version("stl2gcode")
-    except Exception:
-        try:
-            import holeopt
-
-            return str(getattr(holeopt, "__version__"))
-        except Exception:
-            return "0+unknown"
+    return __version__
 
 
 # ---------------------------------------------------------------------------------------------

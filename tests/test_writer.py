@@ -498,3 +498,16 @@ def test_degenerate_paths_are_skipped():
     assert len([m for m in moves if m["de"] > 0 and m["xy"] > 0 and m["layer"] == 0]) == 4
     with pytest.raises(ValueError):
         write_gcode([LayerPaths(0, 0.2, 0.2, [Path("wall", SQUARE, True, 0.45)])], profile(), OFFSET)
+
+
+def test_one_version_in_the_header_the_package_and_the_cura_plugin():
+    import json
+    import os
+    from importlib.metadata import version
+
+    from gcodegen.writer import generator_version
+
+    plugin_json = os.path.join(os.path.dirname(__file__), "..", "plugin", "cura", "StlToGcodeHoles", "plugin.json")
+    with open(plugin_json, encoding="utf-8") as f:
+        plugin_version = json.load(f)["version"]
+    assert generator_version() == version("stl2gcode") == plugin_version
