@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcodegen.estimate import MachineLimits, estimate_gcode
+from gcodegen.parallel import default_jobs
 from gcodegen.profile import Profile
 from gcodegen.regions import RegionParams, iter_layers
 from gcodegen.slicing import slice_mesh
@@ -154,13 +155,14 @@ def make_gcode(
 ) -> GcodeResult:
     """Slice `oriented` (resting on z = 0) on `table` and write G-code to `out_path` (None: keep in memory).
 
-    `jobs`: worker processes for planning the layers (None: gcodegen.parallel.default_jobs()); the
+    `jobs`: worker processes for slicing and planning the layers (None: gcodegen.parallel.default_jobs()); the
     G-code does not depend on it. Layers are rendered as the planner hands them out.
     """
     offset_xy = bed_placement(oriented, profile)
     mids = table.tops - table.heights / 2.0
     with Progress("slicing", len(mids) + 2, enabled=progress) as bar:  # slicing, each layer, estimate
-        outlines = slice_mesh(oriented, mids)
+        jobs = default_jobs() if jobs is None else max(1, int(jobs))
+        outlines = slice_mesh(oriented, mids, jobs=jobs)
         bar.advance()
         params = region_params(profile)
         support = plan_supports(outlines, table, profile)

@@ -39,6 +39,7 @@ import pyclipper
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
 
+from gcodegen.parallel import imap_chunks, layer_chunks
 from holeopt.mesh import Mesh
 
 #: integer clipper units per mm (1 nm): rounding moves a point by at most 0.5 nm
@@ -69,19 +70,35 @@ class SliceLoops:
     warnings: tuple[str, ...] = field(default=())
 
 
-def slice_mesh(mesh: Mesh, z_planes: np.ndarray, max_gap: float = DEFAULT_MAX_GAP) -> list[MultiPolygon]:
+#: slice in worker processes when facets × planes reach this (below it a pool costs more than it saves)
+PARALLEL_SLICE_WORK = 1_000_000
+
+
+def slice_mesh(mesh: Mesh, z_planes: np.ndarray, max_gap: float = DEFAULT_MAX_GAP, jobs: int = 1) -> list[MultiPolygon]:
     """Cross-sections of `mesh` at heights `z_planes`.
 
     Args:
         mesh: the oriented mesh (part frame after rotation, resting on z = 0).
         z_planes: (L,) plane heights, mm; normally layer mid-heights `tops - heights / 2`.
         max_gap: open chains whose ends are at most this far apart are joined, mm.
+        jobs: worker processes (gcodegen.parallel) for large meshes; every plane is cut on its own,
+            so the result does not depend on it.
 
     Returns:
         L shapely MultiPolygons (possibly empty), one per plane, in the order of `z_planes`.
     """
-    sliced = slice_loops(mesh, z_planes, max_gap=max_gap)
-    return [loops_to_polygons(loops) for loops in sliced.loops]
+    z_planes = np.asarray(z_planes, dtype=np.float64).reshape(-1)
+    n = len(z_planes)
+    chunks = layer_chunks(n) if jobs > 1 and len(mesh.faces) * n >= PARALLEL_SLICE_WORK else [(0, n)]
+    out: list[MultiPolygon] = []
+    for part in imap_chunks(_slice_chunk, (mesh, z_planes, max_gap), chunks, jobs):
+        out.extend(part)
+    return out
+
+
+def _slice_chunk(shared: tuple[Mesh, np.ndarray, float], lo: int, hi: int) -> list[MultiPolygon]:
+    mesh, z_planes, max_gap = shared
+    return [loops_to_polygons(loops) for loops in slice_loops(mesh, z_planes[lo:hi], max_gap=max_gap).loops]
 
 
 def slice_loops(mesh: Mesh, z_planes: np.ndarray, max_gap: float = DEFAULT_MAX_GAP) -> SliceLoops:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 
 import numpy as np
 import pytest
@@ -504,19 +503,15 @@ def test_longest_layer_is_the_largest_admissible(facets, p, delta):
         assert not ok(d + 2 * Z_EPS + 1e-9)  # largest, up to the Z_EPS margin
 
 
-def test_timing_200k_facets():
+def test_layer_table_on_200k_facets():
+    """A 200k-facet part gets its table (its speed is measured in bench/bench_analyze.py)."""
     segments = 12_500  # 8 holes × 25 000 facets
     groups = [box([0, -60, 0], [40, 60, 100])]
     groups += [cylinder([20, -45 + 12 * k, 8 + 11 * k], 3.0, 40.0, "x", segments) for k in range(8)]
     tris = np.concatenate(groups)
     mesh = mesh_from_triangles(tris)
     holes = [np.arange(12 + k * 2 * segments, 12 + (k + 1) * 2 * segments) for k in range(8)]
-    start = time.perf_counter()
     table, _ = hole_aware_layers(mesh, holes, 0.05, 0.2, 0.05, rest="cusp")
-    elapsed = time.perf_counter() - start
-    start = time.perf_counter()
-    cusp_heights(mesh, table, holes)
-    elapsed_cusp = time.perf_counter() - start
-    print(f"\n{len(tris)} facets, {table.count} layers: table {elapsed:.3f} s, cusp_heights {elapsed_cusp:.3f} s")
+    every, per_hole = cusp_heights(mesh, table, holes)
     assert table.count > 700
-    assert elapsed < 2.0 and elapsed_cusp < 2.0  # target < 0.5 s; loose against shared-core noise
+    assert every.shape == (table.count,) and per_hole.shape == (8, table.count)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -165,15 +164,12 @@ def test_deterministic():
     assert all(len(x) == len(y) and all(np.array_equal(u, v) for u, v in zip(x, y)) for x, y in zip(a, b))
 
 
-def test_speed_moderate_mesh():
+def test_moderate_mesh_matches_manifold_sections():
     sphere = m3.Manifold.sphere(20.0, circular_segments=200).translate([0, 0, 20])
     mesh = to_mesh(sphere)
     assert len(mesh.faces) > 15000
     z = np.linspace(0.05, 39.95, 400)
-    start = time.perf_counter()
-    polys = slice_mesh(mesh, z)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 5.0
+    polys = slice_mesh(mesh, z)  # its speed is measured in bench/, against PrusaSlicer and CuraEngine
     for k in (3, 200, 396):
         assert rel(polys[k].area, sphere.slice(float(z[k])).area()) < 1e-6
 
@@ -183,3 +179,18 @@ def test_empty(z):
     mesh = mesh_from_triangles(box_triangles())
     out = slice_mesh(mesh, z)
     assert len(out) == len(z) and all(p.is_empty for p in out)
+
+
+def test_slicing_in_workers_gives_the_same_polygons(monkeypatch):
+    import shapely
+
+    from gcodegen import slicing
+
+    mesh = to_mesh(m3.Manifold.sphere(5.0, circular_segments=32).translate([0, 0, 5]))
+    z = np.r_[np.linspace(0.1, 9.9, 40), 5.0, 0.2]  # unsorted, one plane twice
+    here = slice_mesh(mesh, z, jobs=1)
+    monkeypatch.setattr(slicing, "PARALLEL_SLICE_WORK", 1)  # this small mesh would otherwise stay in-process
+    forked = slice_mesh(mesh, z, jobs=2)
+    assert len(forked) == len(here) == 42
+    assert all(shapely.to_wkb(a) == shapely.to_wkb(b) for a, b in zip(forked, here))
+    assert all(not p.is_empty for p in forked)
