@@ -214,6 +214,18 @@ def _offset_paths(paths, delta: float, join: int) -> list:
     return [path for path in result if len(path) >= 3]
 
 
+def _clip(subject: list, clip: list, operation: int) -> list:
+    """Clipper paths of `subject` ∩ / − `clip` (pyclipper.CT_INTERSECTION / CT_DIFFERENCE), nonzero fill."""
+    if not subject:
+        return []
+    if not clip:
+        return [] if operation == pyclipper.CT_INTERSECTION else subject
+    clipper = pyclipper.Pyclipper()
+    clipper.AddPaths(subject, pyclipper.PT_SUBJECT, True)
+    clipper.AddPaths(clip, pyclipper.PT_CLIP, True)
+    return clipper.Execute(operation, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
+
+
 def _tree(subject, clip=None, operation: int = pyclipper.CT_UNION) -> MultiPolygon:
     return clipper_polygons(subject, clip, operation, clean=CLEAN_DISTANCE)
 
@@ -252,11 +264,7 @@ def _inset_paths(paths: list, distance: float, thin: float) -> list:
     plain = _offset_paths(paths, -distance, pyclipper.JT_ROUND)
     if not opened or not plain:
         return []
-    clipper = pyclipper.Pyclipper()
-    clipper.AddPaths(opened, pyclipper.PT_SUBJECT, True)
-    clipper.AddPaths(plain, pyclipper.PT_CLIP, True)
-    result = clipper.Execute(pyclipper.CT_INTERSECTION, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
-    result = pyclipper.CleanPolygons(result, CLEAN_DISTANCE * CLIPPER_SCALE)
+    result = pyclipper.CleanPolygons(_clip(opened, plain, pyclipper.CT_INTERSECTION), CLEAN_DISTANCE * CLIPPER_SCALE)
     return [path for path in result if len(path) >= 3]
 
 
@@ -386,14 +394,15 @@ class _WindowIntersection:
 
     @staticmethod
     def _meet(a: list, b: list) -> list:
-        if not a or not b:
-            return []
-        clipper = pyclipper.Pyclipper()
-        clipper.AddPaths(a, pyclipper.PT_SUBJECT, True)
-        clipper.AddPaths(b, pyclipper.PT_CLIP, True)
-        return clipper.Execute(pyclipper.CT_INTERSECTION, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
+        return _clip(a, b, pyclipper.CT_INTERSECTION)
 
     def query(self, lo: int, hi: int) -> MultiPolygon:
+        """∩ items[lo..hi] as a MultiPolygon."""
+        paths = self.query_paths(lo, hi)
+        return _tree(paths) if paths else MultiPolygon()
+
+    def query_paths(self, lo: int, hi: int) -> list:
+        """∩ items[lo..hi] as clipper paths (windows must not move backwards, else it starts over)."""
         if lo > self.hi or lo < self.lo or hi < self.hi:
             self.lo, self.hi, self.front, self.back, self.mid = lo, lo - 1, [], None, lo - 1
         while self.hi < hi:
@@ -408,12 +417,10 @@ class _WindowIntersection:
         if not self.front and self.back is None:
             raise AssertionError("empty window")
         if not self.front:
-            paths = self.back
-        elif self.back is None:
-            paths = self.front[-1]
-        else:
-            paths = self._meet(self.front[-1], self.back)
-        return _tree(paths) if paths else MultiPolygon()
+            return self.back
+        if self.back is None:
+            return self.front[-1]
+        return self._meet(self.front[-1], self.back)
 
     def _transfer(self) -> None:
         aggregate = None
@@ -447,11 +454,16 @@ def _cover_windows(tops: np.ndarray, bottoms: np.ndarray, thickness: float, up: 
     return windows
 
 
-def _uncovered(area: MultiPolygon, cover) -> MultiPolygon:
-    """The part of `area` not under `cover` ("all": no skin wanted; None: nothing covers)."""
-    if isinstance(cover, str):
+def _uncovered(area: MultiPolygon, area_paths: list, window, covers: _WindowIntersection) -> MultiPolygon:
+    """The part of `area` (clipper paths `area_paths`) not under every layer of `window` ("all": no skin
+    wanted; None: nothing covers). The difference is clipper's: a covered area (most layers) is an
+    empty answer, with no conversion of the cover to shapely."""
+    if isinstance(window, str):
         return MultiPolygon()
-    return area if cover is None else _multi(area.difference(cover))
+    if window is None:
+        return area
+    left = _clip(area_paths, covers.query_paths(*window), pyclipper.CT_DIFFERENCE)
+    return _tree(left) if left else MultiPolygon()
 
 
 def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0):
@@ -470,11 +482,9 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
         if area.is_empty:
             out.append(kinds)
             continue
-        w_up, w_down = windows_up[i], windows_down[i]
-        cover_up = above.query(*w_up) if isinstance(w_up, tuple) else w_up
-        cover_down = below.query(*w_down) if isinstance(w_down, tuple) else w_down
-        top = _uncovered(area, cover_up)
-        bottom = _uncovered(area, cover_down)
+        area_paths = _geom_paths(area)
+        top = _uncovered(area, area_paths, windows_up[i], above)
+        bottom = _uncovered(area, area_paths, windows_down[i], below)
         skin = top if bottom.is_empty else (bottom if top.is_empty else _multi(top.union(bottom)))
         # the exposed surface itself: not covered by the very next layer
         top_solid = top if top.is_empty or i == n - 1 else _multi(top.difference(outlines[i + 1]))
