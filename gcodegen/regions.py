@@ -807,6 +807,7 @@ class _LayerWork:
     widths: tuple[float, float, float, float]
     fills: list[_Item]
     support_lines: list[np.ndarray]
+    owner: np.ndarray  # (loops + fills,) island of each loop (depth by depth), then of each fill
 
 
 def _planned_layers(plan: _PlanInput, jobs: int) -> Iterator[_LayerWork]:
@@ -831,8 +832,18 @@ def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
         fills = _infill_items(i, z_mid, height, shell, kinds, patterns, params)
         support = plan.supports[i]
         lines = [] if support is None else _support_lines(support, plan.outlines[i], i, z_mid, shell.widths[1], params)
-        out.append(_LayerWork(loops=shell.loops, widths=shell.widths, fills=fills, support_lines=lines))
+        owner = _path_islands(list(plan.outlines[i].geoms), shell.loops, fills)
+        out.append(_LayerWork(loops=shell.loops, widths=shell.widths, fills=fills, support_lines=lines, owner=owner))
     return out
+
+
+def _path_islands(islands: list[Polygon], loops: list[list[np.ndarray]], fills: list[_Item]) -> np.ndarray:
+    """Island of each loop (depth by depth, the island holding its first point) and then of each
+    fill line (the island holding its first segment's middle)."""
+    reps = [ring[0] for rings in loops for ring in rings] + [0.5 * (it.points[0] + it.points[1]) for it in fills]
+    if not islands or not reps:  # (a layer without islands prints no loops or fills)
+        return np.zeros(len(reps), dtype=np.int64)
+    return _island_index(islands, np.array(reps))
 
 
 def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: dict, patterns: dict,
@@ -908,13 +919,9 @@ def _order_layer(index, height, outlines, support, work: _LayerWork, params, pos
             loops.append(_Item(kind, ring, True, width, None if seams is None else seams[depth][r]))
             depths.append(depth)
     fills = work.fills
+    loop_owner, fill_owner = work.owner[: len(loops)], work.owner[len(loops):]
 
-    # each path belongs to the island holding its first point (loops) or first segment's middle (lines)
-    reps = [it.points[0] for it in loops] + [0.5 * (it.points[0] + it.points[1]) for it in fills]
-    owner = _island_index(islands, np.array(reps)) if reps else np.zeros(0, dtype=np.int64)
-    loop_owner, fill_owner = owner[: len(loops)], owner[len(loops):]
-
-    remaining = sorted(set(owner.tolist()))
+    remaining = sorted(set(work.owner.tolist()))
     while remaining:
         here = Point(position)
         j = remaining.pop(int(np.argmin([islands[k].exterior.distance(here) for k in remaining])))
