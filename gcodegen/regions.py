@@ -72,7 +72,7 @@ from shapely.geometry.base import BaseGeometry
 
 from gcodegen.infill import PATTERNS, Rectilinear, make_pattern
 from gcodegen.parallel import default_jobs, imap_chunks, layer_chunks
-from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons
+from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons, signed_area
 from gcodegen.toolpath import LayerPaths, Path
 from holeopt.errors import UserError
 
@@ -575,7 +575,7 @@ def _rear_vertex(ring: np.ndarray) -> int:
 def _corner_vertex(ring: np.ndarray) -> int:
     """Sharpest corner, concave preferred (hides the seam), rearmost on ties; the rearmost vertex if none."""
     turns = _turns(ring)
-    ccw = _signed_area(ring) > 0
+    ccw = signed_area(ring) > 0
     concave = -turns if ccw else turns  # right turns on a CCW ring (left on a CW hole) are concave
     score = np.abs(turns) + 0.5 * (concave > 0) * np.abs(turns)
     if score.max() < CORNER_ANGLE:
@@ -585,17 +585,13 @@ def _corner_vertex(ring: np.ndarray) -> int:
     return int(best[np.lexsort((sub[:, 0], -sub[:, 1]))[0]])
 
 
-def _signed_area(ring: np.ndarray) -> float:
-    x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-
-
 def _nearest_vertex(ring: np.ndarray, point: np.ndarray) -> int:
     return int(np.argmin(((ring - point) ** 2).sum(axis=1)))
 
 
 def _rotate(ring: np.ndarray, start: int) -> np.ndarray:
-    return np.roll(ring, -start, axis=0)
+    """The closed ring (K, 2) starting at vertex `start` (np.roll's result, without its overhead)."""
+    return np.concatenate((ring[start:], ring[:start]))
 
 
 @dataclass
@@ -623,17 +619,22 @@ def _order_items(items: list[_Item], position: np.ndarray, nearest_seam: bool) -
     alive = np.ones(n, dtype=bool)
     free_ids = np.flatnonzero(free_seam)
     out: list[Path] = []
+    reversing = bool(reversible.any())  # loops only: no tail distances to look at
     for _ in range(n):
         d_head = ((heads - position) ** 2).sum(axis=1)
         for k in free_ids:
             if alive[k]:
                 d_head[k] = ((items[k].points - position) ** 2).sum(axis=1).min()
-        d_tail = np.where(reversible, ((tails - position) ** 2).sum(axis=1), np.inf)
         d_head[~alive] = np.inf
-        d_tail[~alive] = np.inf
-        k_head, k_tail = int(np.argmin(d_head)), int(np.argmin(d_tail))
-        reverse = d_tail[k_tail] < d_head[k_head]
-        index = k_tail if reverse else k_head
+        index = int(np.argmin(d_head))
+        reverse = False
+        if reversing:
+            d_tail = ((tails - position) ** 2).sum(axis=1)
+            d_tail[~(alive & reversible)] = np.inf
+            k_tail = int(np.argmin(d_tail))
+            reverse = bool(d_tail[k_tail] < d_head[index])
+            if reverse:
+                index = k_tail
         alive[index] = False
         item = items[index]
         if item.closed:

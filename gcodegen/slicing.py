@@ -306,7 +306,8 @@ def _clean_loop(loop: np.ndarray) -> np.ndarray | None:
 def signed_area(loop: np.ndarray) -> float:
     """Shoelace area of a closed (N, 2) loop, positive when counter-clockwise."""
     x, y = loop[:, 0], loop[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    wrap = x[-1] * y[0] - x[0] * y[-1]  # the closing edge, without np.roll's copies
+    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + wrap)
 
 
 def loops_to_polygons(loops: list[np.ndarray]) -> MultiPolygon:

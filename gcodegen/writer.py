@@ -402,29 +402,53 @@ class _PreparedPath:
     speed: float  # mm/s, before slow-down
 
 
-def _prepare_path(path: Path, offset: np.ndarray) -> _PreparedPath | None:
+def _checked_points(path: Path) -> np.ndarray:
+    """(N, 2) float64 points of `path`; ValueError on an unknown kind, bad shape, non-finite value or width."""
     if path.kind not in KINDS:
         raise ValueError(f"path kind {path.kind!r} is not one of {KINDS}")
     pts = np.asarray(path.points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"path points must be (N, 2), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("path points must be finite")
     if not (path.width > 0 and math.isfinite(path.width)):
         raise ValueError(f"path width must be > 0, got {path.width}")
-    if len(pts) == 0:
-        return None
-    pts = _round_arr(pts + offset, 3)
-    if path.closed and len(pts) > 1:
-        pts = np.vstack([pts, pts[:1]])
-    # drop points that print the same as the one before (zero-length moves)
-    keep = np.ones(len(pts), dtype=bool)
-    keep[1:] = np.any(np.abs(np.diff(pts, axis=0)) > _XY_EPS, axis=1)
-    pts = pts[keep]
-    if len(pts) < 2:
-        return None
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    return _PreparedPath(path.kind, float(path.width), pts, seg, float(seg.sum()), 0.0)
+    return pts
+
+
+def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedPath]:
+    """The printable ones of `paths` in machine coordinates: rounded to what prints, closing point
+    added to loops, points that print the same as the one before dropped. All paths of a layer in
+    one vectorised pass; speeds are left at 0."""
+    pieces, owners = [], []
+    for k, path in enumerate(paths):
+        pts = _checked_points(path)
+        if len(pts) == 0:
+            continue
+        pieces.append(np.vstack([pts, pts[:1]]) if path.closed and len(pts) > 1 else pts)
+        owners.append(k)
+    if not pieces:
+        return []
+    sizes = np.array([len(piece) for piece in pieces])
+    starts = np.cumsum(sizes) - sizes
+    every = np.concatenate(pieces)
+    if not np.all(np.isfinite(every)):
+        raise ValueError("path points must be finite")
+    every = _round_arr(every + offset, 3)
+    keep = np.ones(len(every), dtype=bool)
+    keep[1:] = np.any(np.abs(np.diff(every, axis=0)) > _XY_EPS, axis=1)
+    keep[starts] = True  # a path's first point is always printed
+    kept_sizes = np.add.reduceat(keep, starts)
+    every = every[keep]
+    seg_all = np.hypot(*np.diff(every, axis=0).T)  # seg_all[j] runs from every[j] to every[j + 1]
+    out = []
+    begin = 0
+    for k, size in zip(owners, kept_sizes.tolist()):
+        end = begin + size
+        if size >= 2:
+            path = paths[k]
+            seg = seg_all[begin : end - 1]
+            out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0))
+        begin = end
+    return out
 
 
 def _slowdown(lengths: np.ndarray, speeds: np.ndarray, fixed_time: float, min_time: float, min_speed: float) -> tuple[np.ndarray, bool]:
@@ -607,9 +631,10 @@ def render_body(
         if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
             raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
         row = _prepare_row(lay, li, offset, profile)
-        for pp in row:
-            lo = np.minimum(lo, pp.pts.min(axis=0))
-            hi = np.maximum(hi, pp.pts.max(axis=0))
+        if row:
+            every = np.concatenate([pp.pts for pp in row])
+            lo = np.minimum(lo, every.min(axis=0))
+            hi = np.maximum(hi, every.max(axis=0))
         layer_z.append(float(lay.z_top))
         layer_offsets.append(em.length)
         seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa)
@@ -674,13 +699,9 @@ def render_body(
 def _prepare_row(lay: LayerPaths, li: int, offset: np.ndarray, profile: Profile) -> list[_PreparedPath]:
     """The layer's printable paths in machine coordinates, with their speeds before slow-down."""
     sp = profile.speeds
-    row = []
-    for path in lay.paths:
-        pp = _prepare_path(path, offset)
-        if pp is None:
-            continue
+    row = _prepare_paths(lay.paths, offset)
+    for pp in row:
         pp.speed = sp.first_layer if li == 0 else sp[SPEED_KEYS[pp.kind]]
-        row.append(pp)
     return row
 
 
@@ -785,6 +806,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     if not row:
         em.move_z(z)
     last_type = last_width = None
+    epm: dict[float, float] = {}  # filament mm per path mm, by width (the layer's height is one)
     for pp, speed, (d, retracting) in zip(row, speeds, travels):
         start_xy = pp.pts[0]
         hop = 0.0
@@ -803,7 +825,9 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if prusa and pp.width != last_width:
             em.line(f";WIDTH:{fmt_num(pp.width)}")
             last_width = pp.width
-        em.extrude(pp.pts, pp.seg, e_per_mm(pp.width, h, profile), _feed(float(speed)))
+        if pp.width not in epm:
+            epm[pp.width] = e_per_mm(pp.width, h, profile)
+        em.extrude(pp.pts, pp.seg, epm[pp.width], _feed(float(speed)))
     return seconds, was_slowed
 
 
