@@ -177,6 +177,10 @@ def fit_hole(mesh: Mesh, facets: np.ndarray, params: HoleParams) -> _Fit | None:
     on_wall = np.abs(normals @ axis) < np.sin(np.radians(params.wall_normal_deg))
     if on_wall.sum() < 3 or weights[on_wall].sum() < 0.5 * weights.sum():
         return None
+    if _direction_coverage_deg(normals[on_wall], axis) < params.min_coverage_deg / 2.0:
+        # a strip of a fillet or chamfer (its normals barely turn about the axis): growing it adds
+        # slivers, never half a circle (hole walls cover 330° or more before growing)
+        return None
     facets = facets[on_wall]
     total_area = weights[on_wall].sum()
     for _ in range(3):  # drop facets off the circle (a flat or a fillet that joined the group), refit
@@ -205,13 +209,19 @@ def fit_hole(mesh: Mesh, facets: np.ndarray, params: HoleParams) -> _Fit | None:
     inward = np.einsum("ij,ij->i", -facet_radial, mesh.normals[facets]) > 0
     if not inward.all():
         return None
-    angles = np.sort(np.arctan2(radial @ _perpendicular(axis)[1], radial @ _perpendicular(axis)[0]))
-    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
-    if np.degrees(2 * np.pi - gaps.max()) < params.min_coverage_deg:
+    if _direction_coverage_deg(radial, axis) < params.min_coverage_deg:
         return None
     lo, hi = float(axial.min()), float(axial.max())
     center = origin + axis * (lo + hi) / 2.0
     return _Fit(axis, center, 2.0 * radius, hi - lo, np.sort(facets), radius, (lo, hi), origin)
+
+
+def _direction_coverage_deg(vectors: np.ndarray, axis: np.ndarray) -> float:
+    """The arc about `axis` that the directions of `vectors` (N, 3) span, degrees (360 less the largest gap)."""
+    u, v = _perpendicular(axis)
+    angles = np.sort(np.arctan2(vectors @ v, vectors @ u))
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
+    return float(np.degrees(2 * np.pi - gaps.max()))
 
 
 def _off_circle(mesh: Mesh, facets: np.ndarray, axis, origin, radius, params: HoleParams) -> np.ndarray:
