@@ -101,17 +101,15 @@ class _Rings:
     def __init__(self, region: BaseGeometry):
         rings = shapely.get_rings(shapely.get_parts(region))
         coords, index = shapely.get_coordinates(rings, return_index=True)
-        splits = np.flatnonzero(np.diff(index)) + 1
-        self.coords = np.split(coords, splits) if len(coords) else []
-        step = np.hypot(*np.diff(coords, axis=0).T)
         same = index[1:] == index[:-1]  # consecutive points of one ring form an edge
-        step = np.where(same, step, 0.0)
-        arc = np.r_[0.0, np.cumsum(step)]  # running length over all rings; each ring starts where it is 0
-        start_arc = arc[np.r_[0, splits]] if len(coords) else np.zeros(0)
+        arc = np.r_[0.0, np.cumsum(np.where(same, np.hypot(*np.diff(coords, axis=0).T), 0.0))]  # over all rings
+        splits = np.flatnonzero(~same) + 1  # where each ring after the first begins
+        ring_start = arc[np.r_[0, splits]] if len(coords) else np.zeros(0)
+        self.coords = np.split(coords, splits) if len(coords) else []
         self.cum = [a - a[0] for a in np.split(arc, splits)] if len(coords) else []
         self.edges = np.stack([coords[:-1][same], coords[1:][same]], axis=1)
         self.edge_ring = index[:-1][same]
-        self.edge_arc = (arc[:-1] - start_arc[index[:-1]])[same] if len(coords) else np.zeros(0)
+        self.edge_arc = arc[:-1][same] - ring_start[self.edge_ring]
 
 
 @dataclass

@@ -376,7 +376,8 @@ class _WindowIntersection:
     The two-stack sliding-window aggregate: each item enters and leaves once, so a sweep over all
     layers costs about three intersections per layer instead of one per layer in the window. The
     intersections are pyclipper's on integer paths (several times faster than shapely's on these
-    outlines); each item is converted once, each answer once back to shapely.
+    outlines); each item is converted once, and answers stay clipper paths (`query_paths`) unless
+    asked for as shapely (`query`).
     """
 
     def __init__(self, items: list[BaseGeometry]):
