@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Debian programs the integration tests and benchmarks run for real: PrusaSlicer 2.5, CuraEngine and
-# Cura 4.13 with Uranium, Xvfb, Chromium. Installed only when running as root with apt-get (CI, or a
+# Cura 4.13 with Uranium, Xvfb, Chromium, and the locale sources (locales) from which the PrusaSlicer
+# viewer test builds en_US.UTF-8. Installed only when running as root with apt-get (CI, or a
 # developer who asks with STL2GCODE_SYSTEM_DEPS=1); otherwise the tests that need them skip and say why.
 set -euo pipefail
-packages=(prusa-slicer cura-engine cura python3-uranium xvfb xauth chromium)
+packages=(prusa-slicer cura-engine cura python3-uranium xvfb xauth chromium locales)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
