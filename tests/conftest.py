@@ -6,6 +6,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import settings
 
@@ -38,6 +39,17 @@ def require_program(name: str) -> str:
     if path is None:
         pytest.skip(f"{name} not on PATH (CI installs it with scripts/system-deps.sh)")
     return path
+
+
+def read_xwd(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an XWD file of 32-bit pixels (what Xvfb -fbdir keeps its screen in)."""
+    data = path.read_bytes()
+    header = np.frombuffer(data[:100], dtype=">u4")
+    header_size, width, height, byte_order, bytes_per_line, colours = (int(header[i]) for i in (0, 4, 5, 7, 12, 19))
+    start = header_size + 12 * colours
+    pixels = np.frombuffer(data[start : start + bytes_per_line * height], dtype=np.uint8).reshape(height, bytes_per_line)
+    pixels = pixels[:, : 4 * width].reshape(height, width, 4)
+    return pixels[..., [2, 1, 0]] if byte_order == 0 else pixels[..., [1, 2, 3]]
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import REPO
+from tests.conftest import REPO, read_xwd
 
 PLUGIN_SRC = REPO / "plugin" / "cura" / "StlToGcodeHoles"
 sys.path.insert(0, str(PLUGIN_SRC))
@@ -396,12 +396,17 @@ def cura_run(tmp_path_factory):
                XDG_CONFIG_HOME=str(home / ".config"), XDG_CACHE_HOME=str(home / ".cache"), PATH="/usr/bin:/bin")
     env.pop("PYTHONPATH", None)
     env.pop("VIRTUAL_ENV", None)
-    proc = subprocess.Popen(["xvfb-run", "-a", "cura"], env=env, cwd=str(tmp), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    screen = tmp / "screen"  # Xvfb keeps its screen in screen/Xvfb_screen0 (XWD), for the layer-view test
+    screen.mkdir()
+    proc = subprocess.Popen(["xvfb-run", "-a", "-s", f"-screen 0 1280x1024x24 -fbdir {screen}", "cura"], env=env,
+                            cwd=str(tmp), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.time() + 180
         while time.time() < deadline and proc.poll() is None and not (out / "quit.json").exists():
             time.sleep(1)
+            if (out / "gcode_shown.json").exists() and not (tmp / "layer_view.xwd").exists():
+                time.sleep(2)  # Cura shows the layer view for 6 s after saying so
+                shutil.copy(screen / "Xvfb_screen0", tmp / "layer_view.xwd")
         if proc.poll() is None:
             time.sleep(3)  # a moment to close by itself
     finally:
@@ -465,3 +470,17 @@ def test_cura_gcode_reader_sees_our_layers_and_features(cura_run):
     types = {int(k): v for k, v in preview["line_types"].items()}
     for kind in (1, 2, 3, 5, 6):
         assert types.get(kind, 0) > 0, (kind, types)
+
+
+def test_cura_layer_view_draws_our_gcode(cura_run):
+    """Our --comments cura G-code opened in real Cura as File > Open does: Cura goes to Preview, layer
+    view, and draws it (the screen, read from Xvfb, shows the shaded line-type colours of the top
+    skin and the outer walls; Cura's own interface has no yellow)."""
+    shown = json.loads((cura_run["out"] / "gcode_shown.json").read_text())
+    assert shown == {"stage": "PreviewStage", "view": "SimulationView"}, shown
+    rgb = read_xwd(cura_run["tmp"] / "layer_view.xwd").astype(int)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    skin = (r > 90) & (g > 0.75 * r) & (b < 0.3 * r)  # theme layerview_skin [230, 230, 0], lit
+    outer_wall = (r > 90) & (g < 0.3 * r) & (b < 0.3 * r)  # layerview_inset_0 [230, 0, 0], lit
+    assert len(np.unique(rgb[skin], axis=0)) > 50, "no shaded top skin on Cura's screen"
+    assert outer_wall.sum() > 1000, "no outer walls on Cura's screen"

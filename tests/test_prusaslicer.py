@@ -28,7 +28,7 @@ from holeopt.errors import UserError
 from holeopt.layers import LayerTable
 from plugin import options as options_module
 from plugin.prusaslicer import postprocess, threemf
-from tests.conftest import model_params, require_program
+from tests.conftest import model_params, read_xwd, require_program
 
 NS = {"m": "http://schemas.microsoft.com/3dmanufacturing/core/2015/02"}
 #: command-line settings that make PrusaSlicer slice faster without touching the layers (model tests)
@@ -568,17 +568,6 @@ VIEWER_COLOURS = {
     "Support material": (0, 255, 0),
     "Custom": (94, 209, 148),
 }
-
-
-def read_xwd(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an XWD file of 32-bit pixels (what Xvfb -fbdir keeps its screen in)."""
-    data = path.read_bytes()
-    header = np.frombuffer(data[:100], dtype=">u4")
-    header_size, width, height, byte_order, bits_per_line, colours = (int(header[i]) for i in (0, 4, 5, 7, 12, 19))
-    start = header_size + 12 * colours
-    pixels = np.frombuffer(data[start : start + bits_per_line * height], dtype=np.uint8).reshape(height, bits_per_line)
-    pixels = pixels[:, : 4 * width].reshape(height, width, 4)
-    return pixels[..., [2, 1, 0]] if byte_order == 0 else pixels[..., [1, 2, 3]]
 
 
 def en_us_locale(tmp: Path) -> dict:

@@ -23,10 +23,10 @@ from UM.Scene.Iterator.DepthFirstIterator import DepthFirstIterator
 from UM.Scene.Selection import Selection
 
 try:  # Cura 5 (PyQt6)
-    from PyQt6.QtCore import QTimer, QUrl
+    from PyQt6.QtCore import QObject, QTimer, QUrl
     from PyQt6.QtWidgets import QFileDialog
 except ImportError:  # Cura 4 (PyQt5)
-    from PyQt5.QtCore import QTimer, QUrl
+    from PyQt5.QtCore import QObject, QTimer, QUrl
     from PyQt5.QtWidgets import QFileDialog
 
 from . import geometry, runner, settings
@@ -402,13 +402,39 @@ class StlToGcodeHolesPlugin(Extension):
                 if self._busy:
                     QTimer.singleShot(500, self._selftestStep)
                     return
-                if os.environ.get(SELFTEST_GCODE_ENV):
-                    self._selftestGcodePreview(os.environ[SELFTEST_GCODE_ENV])
+                if not os.environ.get(SELFTEST_GCODE_ENV):
+                    self._selftestQuit()
+                    return
+                self._selftestGcodePreview(os.environ[SELFTEST_GCODE_ENV])
+                # then open it as File > Open does: Cura switches to Preview and draws the layer view
+                self._selftestHideWelcome()
+                app.readLocalFile(QUrl.fromLocalFile(os.environ[SELFTEST_GCODE_ENV]))
+                self._selftest_stage = "shown"
+                QTimer.singleShot(8000, self._selftestStep)
+                return
+            if self._selftest_stage == "shown":
+                stage = app.getController().getActiveStage()
+                view = app.getController().getActiveView()
+                self._selftestLog("gcode_shown", stage=stage.getPluginId() if stage else None,
+                                  view=view.getPluginId() if view else None)
+                self._selftest_stage = "done"
+                QTimer.singleShot(6000, self._selftestStep)  # time for the test to look at the screen
+                return
+            if self._selftest_stage == "done":
                 self._selftestQuit()
         except Exception as exc:
             Logger.logException("e", "%s selftest failed", LOG_PREFIX)
             self._selftestLog("error", stage=self._selftest_stage, reason=f"{type(exc).__name__}: {exc}")
             self._selftestQuit()
+
+    def _selftestHideWelcome(self) -> None:
+        """Close the first-run welcome dialog (Cura opens it because the self-test's HOME has no printer
+        at start-up), so the layer view can be seen."""
+        engine = getattr(Application.getInstance(), "_qml_engine", None)
+        for root in engine.rootObjects() if engine is not None else []:
+            for item in root.findChildren(QObject):
+                if "WelcomeDialogItem" in item.metaObject().className():
+                    item.setProperty("visible", False)
 
     def _selftestGcodePreview(self, path: str) -> None:
         """Read `path` with Cura's own G-code reader (what File > Open and the preview use) and log the
