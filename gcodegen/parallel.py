@@ -39,6 +39,11 @@ def default_jobs() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def resolve_jobs(jobs: int | None) -> int:
+    """`jobs` as a worker count: `default_jobs()` when None, at least 1."""
+    return default_jobs() if jobs is None else max(1, int(jobs))
+
+
 def layer_chunks(n: int) -> list[tuple[int, int]]:
     """[lo, hi) ranges of n layers: PLAN_CHUNKS of them, each at least MIN_CHUNK_LAYERS long."""
     size = max(MIN_CHUNK_LAYERS, -(-n // PLAN_CHUNKS))

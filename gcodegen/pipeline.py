@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcodegen.estimate import MachineLimits, estimate_gcode
-from gcodegen.parallel import default_jobs
+from gcodegen.parallel import resolve_jobs
 from gcodegen.profile import Profile
 from gcodegen.regions import RegionParams, iter_layers
 from gcodegen.slicing import slice_mesh
@@ -161,7 +161,7 @@ def make_gcode(
     offset_xy = bed_placement(oriented, profile)
     mids = table.tops - table.heights / 2.0
     with Progress("slicing", len(mids) + 2, enabled=progress) as bar:  # slicing, each layer, estimate
-        jobs = default_jobs() if jobs is None else max(1, int(jobs))
+        jobs = resolve_jobs(jobs)
         outlines = slice_mesh(oriented, mids, jobs=jobs)
         bar.advance()
         params = region_params(profile)

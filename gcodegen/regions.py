@@ -71,7 +71,7 @@ from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from gcodegen.infill import PATTERNS, Rectilinear, make_pattern
-from gcodegen.parallel import default_jobs, imap_chunks, layer_chunks
+from gcodegen.parallel import imap_chunks, layer_chunks, resolve_jobs
 from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons, signed_area
 from gcodegen.toolpath import LayerPaths, Path
 from holeopt.errors import UserError
@@ -769,7 +769,7 @@ def iter_layers(
         raise UserError(f"{len(support_regions)} support regions for {n} layers; give one (or None) per layer")
     if n and (np.any(heights <= 0) or np.any(np.diff(tops) <= 0)):
         raise UserError("layer table: heights must be > 0 and tops increasing")
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    jobs = resolve_jobs(jobs)
     outlines = [clean_outline(geom, params) for geom in layer_polygons]
     supports = [_multi(support_regions[i]) if support_regions is not None and support_regions[i] is not None else None
                 for i in range(n)]

@@ -32,8 +32,8 @@ def build_slice_parser() -> argparse.ArgumentParser:
                         help="support material (sets print.support; default: the profile's, normally none). "
                              "With supports on, symmetric optimal orientations are compared by build time")
     parser.add_argument("--jobs", "-j", type=int, default=None, metavar="N",
-                        help="worker processes for planning the layers (default: $STL2GCODE_JOBS, else the usable "
-                             "CPUs; 1 = none). The G-code is the same for any N")
+                        help="worker processes for slicing and planning the layers (default: $STL2GCODE_JOBS, else "
+                             "the usable CPUs; 1 = none). The G-code is the same for any N")
     add_analysis_options(parser)
     return parser
 
