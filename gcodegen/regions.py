@@ -210,8 +210,13 @@ def _offset_paths(paths, delta: float, join: int) -> list:
         return []
     offsetter = pyclipper.PyclipperOffset(MITER_LIMIT, ARC_TOLERANCE * CLIPPER_SCALE)
     offsetter.AddPaths(paths, join, pyclipper.ET_CLOSEDPOLYGON)
-    result = pyclipper.CleanPolygons(offsetter.Execute(delta * CLIPPER_SCALE), CLEAN_DISTANCE * CLIPPER_SCALE)
-    return [path for path in result if len(path) >= 3]
+    return _cleaned(offsetter.Execute(delta * CLIPPER_SCALE))
+
+
+def _cleaned(paths: list) -> list:
+    """`paths` without vertices within CLEAN_DISTANCE of a neighbour or of the line through their
+    neighbours, and without the paths that leaves with fewer than 3 vertices."""
+    return [path for path in pyclipper.CleanPolygons(paths, CLEAN_DISTANCE * CLIPPER_SCALE) if len(path) >= 3]
 
 
 def _clip(subject: list, clip: list, operation: int) -> list:
@@ -226,25 +231,20 @@ def _clip(subject: list, clip: list, operation: int) -> list:
     return clipper.Execute(operation, pyclipper.PFT_NONZERO, pyclipper.PFT_NONZERO)
 
 
-def _tree(subject, clip=None, operation: int = pyclipper.CT_UNION) -> MultiPolygon:
-    return clipper_polygons(subject, clip, operation, clean=CLEAN_DISTANCE)
-
-
-def _offset_tree(paths, delta: float, join: int) -> MultiPolygon:
-    result = _offset_paths(paths, delta, join)
-    return _tree(result) if result else MultiPolygon()
+def _tree(paths: list) -> MultiPolygon:
+    """Clipper paths (non-zero rule) as a valid MultiPolygon, cleaned; empty for no paths."""
+    return clipper_polygons(paths, clean=CLEAN_DISTANCE) if paths else MultiPolygon()
 
 
 def offset(geom: BaseGeometry, delta: float, join: str = "round") -> MultiPolygon:
     """Offset a (Multi)Polygon by `delta` mm (negative = inward) with pyclipper."""
     kind = pyclipper.JT_ROUND if join == "round" else pyclipper.JT_MITER
-    return _offset_tree(_geom_paths(geom), delta, kind)
+    return _tree(_offset_paths(_geom_paths(geom), delta, kind))
 
 
 def inset(geom: BaseGeometry, distance: float, thin: float) -> MultiPolygon:
     """Shrink by `distance` and drop parts narrower than 2 · `thin` (see `_inset_paths`)."""
-    result = _inset_paths(_geom_paths(geom), distance, thin)
-    return _tree(result) if result else MultiPolygon()
+    return _tree(_inset_paths(_geom_paths(geom), distance, thin))
 
 
 def _inset_paths(paths: list, distance: float, thin: float) -> list:
@@ -264,8 +264,7 @@ def _inset_paths(paths: list, distance: float, thin: float) -> list:
     plain = _offset_paths(paths, -distance, pyclipper.JT_ROUND)
     if not opened or not plain:
         return []
-    result = pyclipper.CleanPolygons(_clip(opened, plain, pyclipper.CT_INTERSECTION), CLEAN_DISTANCE * CLIPPER_SCALE)
-    return [path for path in result if len(path) >= 3]
+    return _cleaned(_clip(opened, plain, pyclipper.CT_INTERSECTION))
 
 
 def _path_rings(paths: list) -> list[np.ndarray]:
@@ -361,8 +360,8 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
         loops.append(_path_rings(region))
         last_spacing = ext_sp if depth == 0 else per_sp
     if loops:  # `region` is the innermost perimeter's centreline region
-        infill = _inset_paths(region, (last_spacing / 2.0 + solid_w / 2.0) * (1.0 - params.infill_overlap), 0.0)
-        infill_area = _tree(infill) if infill else MultiPolygon()
+        infill_inset = (last_spacing / 2.0 + solid_w / 2.0) * (1.0 - params.infill_overlap)
+        infill_area = _tree(_inset_paths(region, infill_inset, 0.0))
     elif params.perimeters == 0:
         infill_area = inset(outline, solid_w / 2.0, 0.0)
     else:
@@ -399,8 +398,7 @@ class _WindowIntersection:
 
     def query(self, lo: int, hi: int) -> MultiPolygon:
         """∩ items[lo..hi] as a MultiPolygon."""
-        paths = self.query_paths(lo, hi)
-        return _tree(paths) if paths else MultiPolygon()
+        return _tree(self.query_paths(lo, hi))
 
     def query_paths(self, lo: int, hi: int) -> list:
         """∩ items[lo..hi] as clipper paths (windows must not move backwards, else it starts over)."""
@@ -463,8 +461,7 @@ def _uncovered(area: MultiPolygon, area_paths: list, window, covers: _WindowInte
         return MultiPolygon()
     if window is None:
         return area
-    left = _clip(area_paths, covers.query_paths(*window), pyclipper.CT_DIFFERENCE)
-    return _tree(left) if left else MultiPolygon()
+    return _tree(_clip(area_paths, covers.query_paths(*window), pyclipper.CT_DIFFERENCE))
 
 
 def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0):
