@@ -482,11 +482,15 @@ class _Emitter:
         self.relative = profile.printer.relative_e
         self.travel_cmd = "G0" if profile.printer.use_g0_travel else "G1"
         r = profile.retraction
+        deretract_speed = r.deretract_speed if r.deretract_speed > 0 else r.speed
         self.retract_len = r.length
         self.retract_f = _feed(r.speed)
-        self.deretract_f = _feed(r.deretract_speed if r.deretract_speed > 0 else r.speed)
+        self.deretract_f = _feed(deretract_speed)
+        self.retract_time = r.length / r.speed + r.length / deretract_speed  # a retract and its unretract, s
         self.travel_f = _feed(profile.speeds.travel)
         self.z_f = _feed(profile.speeds.z)
+        cool = profile.cooling
+        self.fan_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None  # the fan starts here
         self.chunks: list[str] = []
         self.length = 0  # characters written so far
         self.items: list[str | MoveBlock] = []  # text chunks and MoveBlocks of chunks[:text_from]
@@ -618,7 +622,7 @@ def render_body(
         raise ValueError(f"comment_style must be one of {COMMENT_STYLES}, got {comment_style!r}")
     offset = np.asarray(bed_offset, dtype=np.float64).reshape(2)
     prusa = comment_style == "prusaslicer"
-    p, cool, mat = profile.printer, profile.cooling, profile.material
+    p, mat = profile.printer, profile.material
 
     # -- layers first, into their own emitter: the preamble needs the print's bounds and layer
     # count, and leaves the machine state as a fresh emitter has it (nothing moved, E = 0) -------
@@ -665,9 +669,8 @@ def render_body(
     _emit_preamble(pre, profile, start, prusa, len(layer_z))
 
     # -- end -------------------------------------------------------------------------------------
-    fan_on_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None
     em.retract()
-    if fan_on_layer is not None and fan_on_layer < len(layer_z):
+    if em.fan_layer is not None and em.fan_layer < len(layer_z):
         em.line("M107 ; disable fan")
     if prusa:
         em.line(";TYPE:Custom")
@@ -763,8 +766,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     """
     sp, cool, mat, r = profile.speeds, profile.cooling, profile.material, profile.retraction
     types = PRUSA_TYPES if prusa else CURA_TYPES
-    fan_on_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None
-    retract_time = r.length / r.speed + r.length / (r.deretract_speed if r.deretract_speed > 0 else r.speed)
+    retract_time = em.retract_time
     z = float(lay.z_top)
     h = float(lay.height)
 
@@ -801,7 +803,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if mat.bed_temperature != mat.first_layer_bed_temperature:
             for line in bed_temperature_gcode(profile, mat.bed_temperature, wait=False):
                 em.line(line)
-    if fan_on_layer is not None and li == fan_on_layer:
+    if em.fan_layer is not None and li == em.fan_layer:
         em.line(fan_gcode(cool.fan_speed))
     if not row:
         em.move_z(z)
