@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -42,8 +43,16 @@ def facets(name: str, hole: str) -> np.ndarray:
     return P.truth_facets(p.triangles, p.hole(hole))
 
 
-def all_holes():
-    return [pytest.param(n, h.name, id=f"{n}-{h.name}") for n in NAMES for h in part(n).holes]
+def each_hole(name: str, check) -> None:
+    """Run `check(name, hole_name)` on every hole of part `name`; fail naming each hole that fails.
+    Parts are built here, inside the test, so a broken builder fails its own part's tests only."""
+    failures = []
+    for h in part(name).holes:
+        try:
+            check(name, h.name)
+        except AssertionError as exc:
+            failures.append(f"{name}/{h.name}: {exc}")
+    assert not failures, "\n".join(failures)
 
 
 def facet_areas(triangles: np.ndarray) -> np.ndarray:
@@ -82,8 +91,7 @@ def test_plate_volume_is_exact():
 # ---------------------------------------------------------------------------------------------- truths
 
 
-@pytest.mark.parametrize("name,hole", all_holes())
-def test_truth_is_well_formed(name, hole):
+def _check_truth_is_well_formed(name, hole):
     h = part(name).hole(hole)
     assert h.axis.shape == (3,) and h.center.shape == (3,)
     assert np.linalg.norm(h.axis) == pytest.approx(1.0, abs=1e-12)
@@ -91,8 +99,7 @@ def test_truth_is_well_formed(name, hole):
     assert h.diameter > 0 and h.depth > 0 and 24 <= h.segments <= 128
 
 
-@pytest.mark.parametrize("name,hole", all_holes())
-def test_truth_facets_lie_on_the_wall(name, hole):
+def _check_truth_facets_lie_on_the_wall(name, hole):
     p = part(name)
     h = p.hole(hole)
     f = facets(name, hole)
@@ -111,8 +118,7 @@ def test_truth_facets_lie_on_the_wall(name, hole):
     assert np.all(np.einsum("ij,ij->i", n, radial.mean(axis=1)) < 0)
 
 
-@pytest.mark.parametrize("name,hole", all_holes())
-def test_truth_facet_count_and_strictness(name, hole):
+def _check_truth_facet_count_and_strictness(name, hole):
     p = part(name)
     h = p.hole(hole)
     f = facets(name, hole)
@@ -125,8 +131,7 @@ def test_truth_facet_count_and_strictness(name, hole):
         assert np.array_equal(f, strict)
 
 
-@pytest.mark.parametrize("name,hole", all_holes())
-def test_depth_is_the_wall_extent(name, hole):
+def _check_depth_is_the_wall_extent(name, hole):
     p = part(name)
     h = p.hole(hole)
     lo, hi = P.wall_extent(p.triangles, facets(name, hole), h)
@@ -171,13 +176,28 @@ def _expected_area(name: str, hole: str) -> tuple[float, float]:
     return _ideal_area(radius, length) * polygon, 0.01
 
 
-@pytest.mark.parametrize("name,hole", all_holes())
-def test_truth_facets_cover_the_whole_wall(name, hole):
+def _check_truth_facets_cover_the_whole_wall(name, hole):
     """The area of the truth facets equals the wall's area: no wall facet is missing."""
     p = part(name)
     area = facet_areas(p.triangles[facets(name, hole)]).sum()
     expected, rel = _expected_area(name, hole)
     assert area == pytest.approx(expected, rel=rel)
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize(
+    "check",
+    [
+        _check_truth_is_well_formed,
+        _check_truth_facets_lie_on_the_wall,
+        _check_truth_facet_count_and_strictness,
+        _check_depth_is_the_wall_extent,
+        _check_truth_facets_cover_the_whole_wall,
+    ],
+    ids=lambda check: check.__name__.removeprefix("_check_"),
+)
+def test_every_hole_truth(name, check):
+    each_hole(name, check)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -338,19 +358,27 @@ def test_requirements_name_points_on_the_axes(name, text):
 
 
 def test_bundled_bracket_is_current(tmp_path):
-    """examples/bracket.stl and its TOML are what make_examples.py writes now (same bytes)."""
+    """examples/bracket.stl and its TOML are what make_examples.py writes now: the same bytes with the
+    manifold3d version that wrote the bundled file (its header names it), the same part with any other."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_examples", REPO / "examples" / "make_examples.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     stl, toml = module.write_examples(tmp_path)
-    assert stl.read_bytes() == (REPO / "examples" / "bracket.stl").read_bytes()
+    bundled = REPO / "examples" / "bracket.stl"
     assert toml.read_text() == (REPO / "examples" / "bracket_requirements.toml").read_text()
-    mesh = load_stl(REPO / "examples" / "bracket.stl")
+    mesh, fresh = load_stl(bundled), load_stl(stl)
     assert mesh.warnings == () and len(mesh.faces) < 20_000
     lo, hi = mesh.bbox
     assert np.allclose(hi - lo, [60, 40, 30])
+    if stl.read_bytes()[:80] == bundled.read_bytes()[:80]:
+        assert stl.read_bytes() == bundled.read_bytes()
+    else:  # another manifold3d: the same solid, perhaps tessellated a little differently
+        assert np.allclose(fresh.bbox, mesh.bbox, atol=1e-6)
+        assert fresh.volume == pytest.approx(mesh.volume, rel=1e-3)
+    pinned = re.search(r"^manifold3d==(\S+)", (REPO / "constraints.txt").read_text(), re.M).group(1)
+    assert bundled.read_bytes()[:80].decode().rstrip() == f"stl2gcode example bracket, built with manifold3d {pinned}"
 
 
 def test_truths_survive_the_float32_stl(tmp_path):
