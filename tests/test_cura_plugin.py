@@ -401,7 +401,7 @@ def cura_run(tmp_path_factory):
     proc = subprocess.Popen(["xvfb-run", "-a", "-s", f"-screen 0 1280x1024x24 -fbdir {screen}", "cura"], env=env,
                             cwd=str(tmp), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.time() + 180
+        deadline = time.time() + 360  # the self-test's own bound is 300 s; a loaded machine is slow, not broken
         while time.time() < deadline and proc.poll() is None and not (out / "quit.json").exists():
             time.sleep(1)
             if (out / "gcode_shown.json").exists() and not (tmp / "layer_view.xwd").exists():
@@ -477,7 +477,8 @@ def test_cura_layer_view_draws_our_gcode(cura_run):
     view, and draws it (the screen, read from Xvfb, shows the shaded line-type colours of the top
     skin and the outer walls; Cura's own interface has no yellow)."""
     shown = json.loads((cura_run["out"] / "gcode_shown.json").read_text())
-    assert shown == {"stage": "PreviewStage", "view": "SimulationView"}, shown
+    assert (shown["stage"], shown["view"]) == ("PreviewStage", "SimulationView"), shown
+    assert shown["layers"] + 1 == cura_run["summary"]["gcode"]["layers"], shown  # Cura gives the top layer's index
     rgb = read_xwd(cura_run["tmp"] / "layer_view.xwd").astype(int)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     skin = (r > 90) & (g > 0.75 * r) & (b < 0.3 * r)  # theme layerview_skin [230, 230, 0], lit

@@ -39,6 +39,8 @@ SELFTEST_ENV = "STL2GCODE_CURA_SELFTEST"          # path of an STL: load, select
 SELFTEST_OUT_ENV = "STL2GCODE_CURA_SELFTEST_OUT"  # folder for the self-test's JSON / TOML
 SELFTEST_GCODE_ENV = "STL2GCODE_CURA_SELFTEST_GCODE"  # optional: our G-code, read by Cura's G-code reader
 LOG_PREFIX = "stl2gcode-plugin:"
+SELFTEST_TIMEOUT_S = 300  # the whole self-test, on a loaded machine
+SELFTEST_GCODE_WAIT_S = 150  # for Cura to parse and show our G-code
 
 
 def _message(text: str, title: str = TITLE, error: bool = False, lifetime: int = 0) -> None:
@@ -369,7 +371,7 @@ class StlToGcodeHolesPlugin(Extension):
     def _selftestStep(self) -> None:
         app = Application.getInstance()
         try:
-            if time.time() - self._selftest_started > 120:
+            if time.time() - self._selftest_started > SELFTEST_TIMEOUT_S:
                 self._selftestLog("error", stage=self._selftest_stage, reason="timeout")
                 self._selftestQuit()
                 return
@@ -409,14 +411,25 @@ class StlToGcodeHolesPlugin(Extension):
                 # then open it as File > Open does: Cura switches to Preview and draws the layer view
                 self._selftestHideWelcome()
                 app.readLocalFile(QUrl.fromLocalFile(os.environ[SELFTEST_GCODE_ENV]))
+                self._selftest_gcode_deadline = time.time() + SELFTEST_GCODE_WAIT_S
+                self._selftest_stage = "parsing"
+                QTimer.singleShot(500, self._selftestStep)
+                return
+            if self._selftest_stage == "parsing":
+                # Cura parses G-code in a job, 2 s or 15 s depending on the machine's load: wait for
+                # the state itself (Preview stage, layer view, layers known), not for a fixed time
+                if not self._selftestLayerViewReady() and time.time() < self._selftest_gcode_deadline:
+                    QTimer.singleShot(500, self._selftestStep)
+                    return
                 self._selftest_stage = "shown"
-                QTimer.singleShot(8000, self._selftestStep)
+                QTimer.singleShot(1500, self._selftestStep)  # a few frames to draw what it now has
                 return
             if self._selftest_stage == "shown":
                 stage = app.getController().getActiveStage()
                 view = app.getController().getActiveView()
+                layers = view.getMaxLayers() if view is not None and hasattr(view, "getMaxLayers") else None
                 self._selftestLog("gcode_shown", stage=stage.getPluginId() if stage else None,
-                                  view=view.getPluginId() if view else None)
+                                  view=view.getPluginId() if view else None, layers=layers)
                 self._selftest_stage = "done"
                 QTimer.singleShot(6000, self._selftestStep)  # time for the test to look at the screen
                 return
@@ -426,6 +439,15 @@ class StlToGcodeHolesPlugin(Extension):
             Logger.logException("e", "%s selftest failed", LOG_PREFIX)
             self._selftestLog("error", stage=self._selftest_stage, reason=f"{type(exc).__name__}: {exc}")
             self._selftestQuit()
+
+    @staticmethod
+    def _selftestLayerViewReady() -> bool:
+        """True once Cura shows opened G-code: Preview stage, layer (simulation) view, layers counted."""
+        controller = Application.getInstance().getController()
+        stage, view = controller.getActiveStage(), controller.getActiveView()
+        return (stage is not None and stage.getPluginId() == "PreviewStage"
+                and view is not None and view.getPluginId() == "SimulationView"
+                and view.getMaxLayers() > 0)
 
     def _selftestHideWelcome(self) -> None:
         """Close the first-run welcome dialog (Cura opens it because the self-test's HOME has no printer
