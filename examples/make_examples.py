@@ -9,12 +9,15 @@ dimensions and holes: a 60 x 40 x 30 mm L-bracket with a Ø22 bearing seat (and 
 shaft bore through the upright, two M4 and two M3 clearance holes. The requirements file names the
 bearing seat and the shaft bore as more important than the screw holes.
 
-Deterministic: the same version of this script and manifold3d writes the same bytes every run.
+Deterministic: the same version of this script and manifold3d writes the same bytes every run. The
+STL's header names the manifold3d version that wrote it (another version may tessellate the part a
+little differently); the bundled file is written with the version pinned in constraints.txt.
 """
 
 from __future__ import annotations
 
 import sys
+from importlib.metadata import version
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -23,7 +26,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from holeopt.fileio import atomic_write_text  # noqa: E402
-from tests.fixtures.parts import bracket, bracket_requirements, save_part  # noqa: E402
+from holeopt.mesh import save_stl  # noqa: E402
+from tests.fixtures.parts import bracket, bracket_requirements  # noqa: E402
+
+
+def header() -> str:
+    """The bundled STL's 80-byte header text: the part and the manifold3d version that built it."""
+    return f"stl2gcode example bracket, built with manifold3d {version('manifold3d')}"
 
 
 def write_examples(out_dir: str | Path = HERE) -> list[Path]:
@@ -32,7 +41,7 @@ def write_examples(out_dir: str | Path = HERE) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     stl_path = out_dir / "bracket.stl"
     toml_path = out_dir / "bracket_requirements.toml"
-    save_part(stl_path, bracket())
+    save_stl(stl_path, bracket().triangles, header=header())
     atomic_write_text(toml_path, bracket_requirements())
     return [stl_path, toml_path]
 

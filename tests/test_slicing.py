@@ -80,7 +80,7 @@ def test_plate_with_polygonal_holes():
     n, r = 12, 2.5
     plate = m3.Manifold.cube([30.0, 20.0, 4.0])
     for cx, cy in ((8.0, 10.0), (22.0, 10.0)):
-        plate = plate - m3.Manifold.cylinder(10.0, r, r, circular_segments=n).translate([cx, cy, -3.0])
+        plate = plate - m3.Manifold.cylinder(10.0, r, r, n).translate([cx, cy, -3.0])
     mesh = to_mesh(plate)
     expected = 600.0 - 2 * regular_polygon_area(n, r)
     polys = slice_mesh(mesh, np.linspace(0.05, 3.95, 7))
@@ -93,7 +93,7 @@ def test_plate_with_polygonal_holes():
 
 
 def test_sphere_polyhedron_matches_manifold_sections():
-    sphere = m3.Manifold.sphere(10.0, circular_segments=48).translate([0.0, 0.0, 10.0])
+    sphere = m3.Manifold.sphere(10.0, 48).translate([0.0, 0.0, 10.0])
     mesh = to_mesh(sphere)
     z = np.array([0.3, 2.0, 7.77, 10.0, 13.1, 19.6])
     for zz, p in zip(z, slice_mesh(mesh, z)):
@@ -157,7 +157,7 @@ def test_close_gaps_reverses_chains():
 
 
 def test_deterministic():
-    mesh = to_mesh(m3.Manifold.sphere(5.0, circular_segments=32).translate([0, 0, 5]))
+    mesh = to_mesh(m3.Manifold.sphere(5.0, 32).translate([0, 0, 5]))
     z = np.linspace(0.1, 9.9, 25)
     a = slice_loops(mesh, z).loops
     b = slice_loops(mesh, z).loops
@@ -165,7 +165,7 @@ def test_deterministic():
 
 
 def test_moderate_mesh_matches_manifold_sections():
-    sphere = m3.Manifold.sphere(20.0, circular_segments=200).translate([0, 0, 20])
+    sphere = m3.Manifold.sphere(20.0, 200).translate([0, 0, 20])
     mesh = to_mesh(sphere)
     assert len(mesh.faces) > 15000
     z = np.linspace(0.05, 39.95, 400)
@@ -186,7 +186,7 @@ def test_slicing_in_workers_gives_the_same_polygons(monkeypatch):
 
     from gcodegen import slicing
 
-    mesh = to_mesh(m3.Manifold.sphere(5.0, circular_segments=32).translate([0, 0, 5]))
+    mesh = to_mesh(m3.Manifold.sphere(5.0, 32).translate([0, 0, 5]))
     z = np.r_[np.linspace(0.1, 9.9, 40), 5.0, 0.2]  # unsorted, one plane twice
     here = slice_mesh(mesh, z, jobs=1)
     monkeypatch.setattr(slicing, "PARALLEL_SLICE_WORK", 1)  # this small mesh would otherwise stay in-process
