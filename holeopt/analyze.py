@@ -73,10 +73,8 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
     requirements = load_requirements(options.requirements) if options.requirements else None
     weights = assign_weights(holes, requirements)
     holes = [replace(h, name=weights.names.get(h.id)) for h in holes]
-    counted = [h for h in holes if h.id not in weights.rest_ids]
-    coefficients = facet_coefficients(
-        len(mesh.faces), [h.facets for h in counted], [weights.omega[h.id] for h in counted], options.sigma1
-    )
+    groups, omegas = weights.facet_groups(holes)
+    coefficients = facet_coefficients(len(mesh.faces), groups, omegas, options.sigma1)
     orientation = optimize_orientation(
         mesh.normals,
         mesh.areas,
@@ -166,6 +164,8 @@ def to_json(analysis: Analysis) -> dict:
                 "depth": _r(h.depth, 4),
                 "center": _r(h.center, 4),
                 "facets": [int(f) for f in h.facets],
+                "coverage_deg": _r(h.coverage_deg, 1),
+                "steps": [_step_doc(analysis.weights, h, k, step) for k, step in enumerate(h.steps, start=1)],
                 "weight": _r(analysis.weights.omega.get(h.id, 0.0) if h.id not in analysis.weights.rest_ids else 0.0),
                 "counted_as_rest": h.id in analysis.weights.rest_ids,
                 "ve": _r(ve),
@@ -203,6 +203,20 @@ def to_json(analysis: Analysis) -> dict:
             "max_cusp_holes": _r([float(np.nanmax(row)) if np.isfinite(row).any() else 0.0 for row in analysis.cusp_holes]),
             "misaligned_flat_faces": [_r(list(m)) for m in analysis.misaligned],
         },
+    }
+
+
+def _step_doc(weights, hole: Hole, k: int, step) -> dict:
+    """JSON of step k (1-based) of `hole`: its wall, and its own name and weight where the
+    requirements file names it apart (else null: it weighs as the hole)."""
+    return {
+        "diameter": _r(step.diameter, 4),
+        "depth": _r(step.depth, 4),
+        "center": _r(step.center, 4),
+        "coverage_deg": _r(step.coverage_deg, 1),
+        "facets": [int(f) for f in step.facets],
+        "name": weights.wall_names.get(hole.id, {}).get(k),
+        "weight": _r(weights.wall_omega[hole.id][k]) if k in weights.wall_omega.get(hole.id, {}) else None,
     }
 
 

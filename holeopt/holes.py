@@ -1,4 +1,33 @@
-"""Circular holes of a mesh: axis, diameter, depth, centre and facet set (paper section 2)."""
+"""Circular holes of a mesh: axis, diameter, depth, centre, arc coverage, steps and facets (paper section 2).
+
+A hole is found by what it is — a concave surface patch whose normals are perpendicular to one axis
+and whose vertices lie on one circle about it — not by how an exporter happened to tessellate it
+(walls whose facets run along the axis, banded walls whose rings of vertices are each turned by half
+a segment, twisted bands between rings of different counts, fine or coarse):
+
+1. Axes. Holes are looked for along X, Y and Z, and along the directions that neighbouring facets
+   and vertices vote for: two normals n1, n2 on one cylinder are perpendicular to its axis, so
+   n1 × n2 points along it. A direction is kept when its voters face all around it (a fillet's
+   meridians vote for directions they contain, from one side).
+2. Patches. Along an axis, the curved facets perpendicular to it, joined where the surface turns
+   smoothly, form patches; a patch whose normals turn around the axis by a hole's arc may hold walls.
+3. Circles. Seen along the axis, a hole wall's facet is a chord of its circle, and the line from the
+   chord's midpoint along the facet's normal passes the centre. Centres proposed by facet pairs are
+   judged by how many facets point at them; the best is refitted on those (so slot flats, tangent
+   flats and crossing walls in the same patch drop out).
+4. Walls. A cylinder (axis, centre, radius) is fitted by least squares to the vertices of the facets
+   that agree, robustly (the first rows of a fillet or chamfer beside a straight wall are left out);
+   its wall is every facet whose corners lie on it and whose normal faces the axis. Pieces of one
+   cylinder are one wall where their spans overlap or the axis runs through open space between them.
+5. Holes. A wall surrounding its axis by at least `min_coverage_deg` is a hole (a bore cut open by a
+   slot, a teardrop's circular part are holes with `coverage_deg` under 360); narrower circular walls
+   are reported as unclassified. Coaxial walls of other diameters joined to a hole through open space
+   along the axis (a counterbore, a first-layer relief, an insert's chamfer ring) are steps of that
+   hole, not holes of their own; the deepest wall is the hole's principal one.
+
+The paper finds holes from closed feature loops; holeopt.features computes those too.
+The whole-mesh passes are numpy; the per-patch and per-wall fits work on their own facets.
+"""
 
 from __future__ import annotations
 
@@ -6,19 +35,43 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from holeopt.graph import connected_components
+from holeopt.mesh import Mesh
+
+
+@dataclass(frozen=True, eq=False)
+class HoleStep:
+    """A coaxial wall of a hole other than its principal one (a counterbore, a relief ring).
+
+    Attributes:
+        axis: (3,) unit, the hole's axis. diameter: mm. depth: axial extent, mm.
+        center: (3,) point on the axis at mid-depth, mm.
+        coverage_deg: arc of the axis the wall surrounds, degrees (360 for a closed wall).
+        facets: (k,) int64 indices into the STL facet order.
+    """
+
+    axis: np.ndarray
+    diameter: float
+    depth: float
+    center: np.ndarray
+    coverage_deg: float
+    facets: np.ndarray
+
 
 @dataclass(frozen=True, eq=False)
 class Hole:
-    """A detected circular hole (a concave cylindrical wall).
+    """A detected circular hole (a concave cylindrical wall, with any coaxial steps).
 
     Attributes:
         id: 1-based number in detection order (CH1, CH2, ... in reports).
         name: the name given by a requirements file, or None.
         axis: (3,) unit axis direction, sign normalised so the largest |component| is positive.
-        center: (3,) point on the axis at mid-depth, mm.
-        diameter: mm.
-        depth: axial extent of the wall facets, mm.
-        facets: (k,) int64 indices into the STL facet order.
+        center: (3,) point on the axis at mid-depth of the principal wall, mm.
+        diameter: of the principal wall (the deepest of the hole's coaxial walls), mm.
+        depth: axial extent of the principal wall, mm.
+        facets: (k,) int64 indices into the STL facet order, of all the hole's walls.
+        coverage_deg: arc of the axis the principal wall surrounds (under 360 when cut open), degrees.
+        steps: the hole's other coaxial walls, in order along the axis.
     """
 
     id: int
@@ -28,336 +81,752 @@ class Hole:
     diameter: float
     depth: float
     facets: np.ndarray
+    coverage_deg: float = 360.0
+    steps: tuple[HoleStep, ...] = ()
 
     @property
     def label(self) -> str:
         return self.name or f"CH{self.id}"
 
+    def walls(self) -> list[HoleStep]:
+        """The hole's coaxial walls: the principal one first (with its own facets), then the steps."""
+        own = np.setdiff1d(self.facets, np.concatenate([s.facets for s in self.steps])) if self.steps else self.facets
+        return [HoleStep(self.axis, self.diameter, self.depth, self.center, self.coverage_deg, own), *self.steps]
 
-# ---------------------------------------------------------------------------------------------
-# Detection
-#
-# The paper finds holes from closed feature loops (after Qu & Stucker [31]) and takes the facets
-# between the loops. Loops alone are ambiguous where rims are rounded (the fillet's loops and the
-# wall's coincide with the plane's) and on curved faces, so the hole itself is found from what makes
-# a faceted cylinder a cylinder: its concave "ruling" edges are all parallel to the axis, and its
-# vertices lie on one circle about that axis. The feature loops of holeopt.features are then matched
-# to each hole as its rims (reported, and a cross-check of the depth).
-# ---------------------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        """True when the wall does not close around its axis (a slot cuts it, a teardrop's flats)."""
+        return self.coverage_deg < CLOSED_COVERAGE_DEG
 
-from dataclasses import field as _field  # noqa: E402
 
-from holeopt.features import dihedral_angles  # noqa: E402
-from holeopt.graph import connected_components  # noqa: E402
-from holeopt.mesh import Mesh  # noqa: E402
+#: a wall surrounding its axis by at least this much counts as closed (faceting leaves small gaps)
+CLOSED_COVERAGE_DEG = 355.0
 
 
 @dataclass(frozen=True)
 class HoleParams:
     """Tolerances of hole detection.
 
-    coplanar_deg: facets meeting at less than this dihedral angle belong to one flat patch.
-    max_segment_deg: the largest dihedral between two wall segments (a 12-gon has 30°).
-    parallel_deg: ruling edges of one wall are parallel within this.
-    wall_normal_deg: a wall facet's normal is perpendicular to the axis within this.
-    radius_tolerance: relative radial deviation allowed for a wall vertex (plus `absolute_tolerance`);
-        0.8 % admits the slightly irregular circles of real CAD exports (the Prusa parts deviate up to
-        0.5 %), while polygons of 12 or fewer sides are already excluded by max_segment_deg.
-    absolute_tolerance: mm.
-    min_coverage_deg: the wall must surround the axis by at least this arc (a hole, not a fillet or
-        a slot end).
+    min_turn_deg, max_turn_deg: neighbouring facets whose normals turn by this much lie on a curved
+        surface, and by at most max_turn_deg on a smooth one (an 8-sided hole turns by 45°).
+    radius_tolerance: relative radial deviation allowed for a wall vertex (plus `absolute_tolerance`,
+        mm); 0.8 % admits the slightly irregular circles of real CAD exports.
+    vertex_smooth_deg: vertex normals vote only where no facet around turns more than this from it.
+    max_tilt_deg: a wall facet's normal is perpendicular to the axis within this (banded walls tilt
+        their facets by up to about 30° on coarse, finely banded holes).
+    facing_deg: a wall facet's normal, seen along the axis, points at the axis within this.
+    min_coverage_deg: a wall surrounding its axis by at least this arc is a hole (270° less a
+        facet's share for faceting); report_coverage_deg: narrower walls down to this are reported.
+    min_votes: votes an axis direction needs (with its neighbouring bins) to be looked along.
+    min_radius: mm; holes smaller than this are not looked for.
+    step_gap: mm; coaxial walls whose ends are at most max(step_gap, their smaller radius) apart
+        along the axis, with open space between, are one hole.
     """
 
-    coplanar_deg: float = 0.25
-    max_segment_deg: float = 31.0
-    parallel_deg: float = 0.3
-    wall_normal_deg: float = 1.0
+    min_turn_deg: float = 0.3
+    max_turn_deg: float = 50.0
     radius_tolerance: float = 8e-3
-    absolute_tolerance: float = 1e-3
-    min_coverage_deg: float = 300.0
-
-
-def detect_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> list[Hole]:
-    """Find the circular holes of `mesh`; holes are numbered by their lowest facet index."""
-    dihedral = dihedral_angles(mesh)
-    patch_of = flat_patches(mesh, dihedral, params.coplanar_deg)
-    components = wall_components(mesh, dihedral, patch_of, params)
-    holes = []
-    for facets in components:
-        fitted = fit_hole(mesh, facets, params)
-        if fitted is not None:
-            holes.append(fitted)
-    holes = merge_coaxial(holes, params)
-    holes.sort(key=lambda hole: int(hole.facets.min()))
-    return [Hole(i + 1, None, h.axis, h.center, h.diameter, h.depth, h.facets) for i, h in enumerate(holes)]
-
-
-def flat_patches(mesh: Mesh, dihedral: np.ndarray, coplanar_deg: float) -> np.ndarray:
-    """(F,) label of the flat patch of each facet: facets joined across edges flatter than coplanar_deg."""
-    join = np.isfinite(dihedral) & (dihedral < coplanar_deg)
-    a, b = mesh.edge_faces[join, 0], mesh.edge_faces[join, 1]
-    n = len(mesh.faces)
-    _, labels = connected_components(n, a, b)
-    return labels
-
-
-def wall_components(mesh: Mesh, dihedral: np.ndarray, patch_of: np.ndarray, params: HoleParams) -> list[np.ndarray]:
-    """Groups of facets that may form one cylindrical wall.
-
-    Candidate ruling edges are concave edges between two flat patches with a dihedral angle of one
-    wall segment. Each patch takes the direction of its longest candidate edge; two patches join
-    across a candidate edge parallel to both patches' directions. Cones and tori (chamfers, fillets)
-    have rulings that are not parallel and do not join; convex cylinders (bosses) have no concave
-    rulings.
-    """
-    f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
-    finite = np.isfinite(dihedral)
-    candidate = finite & (dihedral >= params.coplanar_deg) & (dihedral <= params.max_segment_deg)
-    idx = np.flatnonzero(candidate)
-    if len(idx) == 0:
-        return []
-    centroids = mesh.centroids
-    concave = np.einsum("ij,ij->i", centroids[f1[idx]] - centroids[f0[idx]], mesh.normals[f0[idx]]) > 0
-    idx = idx[concave]
-    if len(idx) == 0:
-        return []
-    ends = mesh.vertices[mesh.edges[idx]]
-    vec = ends[:, 1] - ends[:, 0]
-    length = np.linalg.norm(vec, axis=1)
-    direction = _sign_normalise(vec / length[:, None])
-
-    pa, pb = patch_of[f0[idx]], patch_of[f1[idx]]
-    patch = np.concatenate([pa, pb])
-    cand = np.concatenate([np.arange(len(idx)), np.arange(len(idx))])
-    order = np.lexsort((cand, -np.concatenate([length, length]), patch))
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = patch[order][1:] != patch[order][:-1]
-    patch_direction = np.zeros((patch_of.max() + 1, 3))
-    patch_direction[patch[order][first]] = direction[cand[order][first]]
-
-    cos_tol = np.cos(np.radians(params.parallel_deg))
-    along_a = np.abs(np.einsum("ij,ij->i", direction, patch_direction[pa])) >= cos_tol
-    along_b = np.abs(np.einsum("ij,ij->i", direction, patch_direction[pb])) >= cos_tol
-    joined = along_a & along_b
-    n_patches = patch_of.max() + 1
-    _, component_of_patch = connected_components(n_patches, pa[joined], pb[joined])
-    in_wall = np.zeros(n_patches, dtype=bool)
-    in_wall[pa[joined]] = True
-    in_wall[pb[joined]] = True
-
-    facet_component = component_of_patch[patch_of]
-    facet_in_wall = in_wall[patch_of] & mesh.valid
-    members = np.flatnonzero(facet_in_wall)
-    labels = facet_component[members]
-    order = np.argsort(labels, kind="stable")
-    members, labels = members[order], labels[order]
-    splits = np.flatnonzero(np.diff(labels)) + 1
-    return [group for group in np.split(members, splits) if len(group) >= 3]
+    absolute_tolerance: float = 2e-3
+    vertex_smooth_deg: float = 30.0
+    max_tilt_deg: float = 40.0
+    facing_deg: float = 30.0
+    min_coverage_deg: float = 270.0
+    report_coverage_deg: float = 180.0
+    min_votes: int = 3
+    min_radius: float = 0.25
+    step_gap: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
-class _Fit:
+class Wall:
+    """One cylindrical wall: axis (3,) unit, origin (3,) on the axis, radius mm, span (lo, hi) mm along
+    the axis from origin, coverage_deg, facets (k,) int64."""
+
     axis: np.ndarray
-    center: np.ndarray
-    diameter: float
-    depth: float
+    origin: np.ndarray
+    radius: float
+    span: tuple[float, float]
+    coverage_deg: float
     facets: np.ndarray
-    radius: float = _field(default=0.0)
-    span: tuple[float, float] = _field(default=(0.0, 0.0))
-    origin: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.origin + self.axis * (0.5 * (self.span[0] + self.span[1]))
+
+    @property
+    def diameter(self) -> float:
+        return 2.0 * self.radius
+
+    @property
+    def depth(self) -> float:
+        return self.span[1] - self.span[0]
 
 
-def fit_hole(mesh: Mesh, facets: np.ndarray, params: HoleParams) -> _Fit | None:
-    """Fit a concave cylinder to a wall group; None when it is not a hole."""
-    normals = mesh.normals[facets]
-    weights = mesh.areas[facets]
-    tensor = np.einsum("i,ij,ik->jk", weights, normals, normals)
-    _, vectors = np.linalg.eigh(tensor)
-    axis = _sign_normalise(vectors[:, 0][None, :])[0]
-    on_wall = np.abs(normals @ axis) < np.sin(np.radians(params.wall_normal_deg))
-    if on_wall.sum() < 3 or weights[on_wall].sum() < 0.5 * weights.sum():
-        return None
-    if _direction_coverage_deg(normals[on_wall], axis) < params.min_coverage_deg / 2.0:
-        # a strip of a fillet or chamfer (its normals barely turn about the axis): growing it adds
-        # slivers, never half a circle (hole walls cover 330° or more before growing)
-        return None
-    facets = facets[on_wall]
-    total_area = weights[on_wall].sum()
-    for _ in range(3):  # drop facets off the circle (a flat or a fillet that joined the group), refit
-        fit = _fit_circle(mesh, facets, axis)
-        if fit is None:
+@dataclass(frozen=True, eq=False)
+class HoleSearch:
+    """What hole detection found: holes, and circular walls it did not count as holes (too narrow an
+    arc: fillets, slot ends, half-open pockets)."""
+
+    holes: list[Hole]
+    unclassified: list[Wall]
+
+    def unclassified_summary(self, params: HoleParams = HoleParams()) -> str | None:
+        """One line on the circular walls not counted as holes, or None when there are none."""
+        if not self.unclassified:
             return None
-        origin, radius = fit
-        off = _off_circle(mesh, facets, axis, origin, radius, params)
-        if not off.any():
-            break
-        facets = facets[~off]
-        if mesh.areas[facets].sum() < 0.7 * total_area or len(facets) < 3:
-            return None
-    facets = grow_wall(mesh, facets, axis, origin, radius, params)
-    fit = _fit_circle(mesh, facets, axis)
-    if fit is None:
-        return None
-    origin, radius = fit
-    corners = mesh.vertices[mesh.faces[facets]].reshape(-1, 3)
-    radial, axial = _cylinder_coordinates(corners, axis, origin)
-    tolerance = params.radius_tolerance * radius + params.absolute_tolerance
-    if np.abs(np.linalg.norm(radial, axis=1) - radius).max() > tolerance:
-        return None
-    # a hole's wall faces its axis; a boss's faces away
-    facet_radial, _ = _cylinder_coordinates(mesh.vertices[mesh.faces[facets]].mean(axis=1), axis, origin)
-    inward = np.einsum("ij,ij->i", -facet_radial, mesh.normals[facets]) > 0
-    if not inward.all():
-        return None
-    if _direction_coverage_deg(radial, axis) < params.min_coverage_deg:
-        return None
-    lo, hi = float(axial.min()), float(axial.max())
-    center = origin + axis * (lo + hi) / 2.0
-    return _Fit(axis, center, 2.0 * radius, hi - lo, np.sort(facets), radius, (lo, hi), origin)
+        n = len(self.unclassified)
+        arcs = sorted(w.coverage_deg for w in self.unclassified)
+        arc = f"{arcs[0]:.0f}°" if n == 1 else f"{arcs[0]:.0f}–{arcs[-1]:.0f}°"
+        walls = "wall" if n == 1 else "walls"
+        return (
+            f"{n} circular {walls} covering {arc} of their axis (under {params.min_coverage_deg + 5:.0f}°: "
+            f"slot ends, fillets or open pockets) not counted as holes"
+        )
 
 
-def _direction_coverage_deg(vectors: np.ndarray, axis: np.ndarray) -> float:
-    """The arc about `axis` that the directions of `vectors` (N, 3) span, degrees (360 less the largest gap)."""
+def detect_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> list[Hole]:
+    """The circular holes of `mesh`, numbered by their lowest facet index."""
+    return find_holes(mesh, params).holes
+
+
+def find_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> HoleSearch:
+    """The holes of `mesh` and the circular walls too narrow to count as holes (module docstring)."""
+    claimed = np.zeros(len(mesh.faces), dtype=bool)
+    smooth = smooth_structure(mesh, params)
+    walls = [w for axis in candidate_axes(mesh, params) for w in _walls_along(mesh, axis, smooth, claimed, params)]
+    surface = _Surface(mesh)
+    walls = _merge_pieces(mesh, surface, walls, params)
+    holes = [w for w in walls if w.coverage_deg >= params.min_coverage_deg]
+    narrow = [w for w in walls if params.report_coverage_deg <= w.coverage_deg < params.min_coverage_deg]
+    grouped = _group_steps(surface, holes, params)
+    grouped.sort(key=lambda group: int(min(w.facets.min() for w in group)))
+    return HoleSearch([_hole(i + 1, group) for i, group in enumerate(grouped)], narrow)
+
+
+# ------------------------------------------------------------------------------------- axes
+
+
+@dataclass(frozen=True, eq=False)
+class _Smooth:
+    """Where the mesh is smooth: curved (F,) bool — facets across one of whose edges the surface turns
+    by an angle a cylinder wall takes, and their neighbours (the other half of a wall's quad,
+    coplanar with it); and the edges (k, 2) of facet pairs that turn by at most max_turn_deg."""
+
+    curved: np.ndarray
+    pairs: np.ndarray
+
+
+def smooth_structure(mesh: Mesh, params: HoleParams) -> _Smooth:
+    """The curved facets and smooth facet pairs of `mesh` (see _Smooth)."""
+    f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
+    shared = (mesh.edge_face_count == 2) & (f1 >= 0)
+    shared[shared] &= mesh.valid[f0[shared]] & mesh.valid[f1[shared]]
+    e = np.flatnonzero(shared)
+    cosine = np.einsum("ij,ij->i", mesh.normals[f0[e]], mesh.normals[f1[e]])
+    turn = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+    bends = e[(turn >= params.min_turn_deg) & (turn <= params.max_turn_deg)]
+    curved = np.zeros(len(mesh.faces), dtype=bool)
+    curved[mesh.edge_faces[bends].reshape(-1)] = True
+    near = e[curved[f0[e]] | curved[f1[e]]]
+    curved[mesh.edge_faces[near].reshape(-1)] = True
+    smooth = e[turn <= params.max_turn_deg]
+    return _Smooth(curved & mesh.valid, mesh.edge_faces[smooth])
+
+
+def candidate_axes(mesh: Mesh, params: HoleParams) -> np.ndarray:
+    """(D, 3) unit axis directions to look for holes along: X, Y and Z (where most holes of printed
+    parts run), then the peaks of the axis votes of neighbouring surface elements, fullest first,
+    each at least AXIS_SEPARATION_DEG from those before it."""
+    votes, weights, normals = axis_votes(mesh, params)
+    axes = list(np.eye(3))
+    if len(votes):
+        keys = _direction_keys(votes)
+        uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+        support = np.bincount(inverse, weights, len(uniq))
+        near = _neighbour_direction_bins(uniq)
+        pooled = np.array([support[k].sum() for k in near])
+        cos_sep = np.cos(np.radians(AXIS_SEPARATION_DEG))
+        by_bin = np.argsort(inverse, kind="stable")  # the votes of bin k: by_bin[first[k]:first[k + 1]]
+        first = np.concatenate([[0], np.cumsum(counts)])
+        for b in np.lexsort((uniq, -pooled)):
+            if counts[near[b]].sum() < params.min_votes:
+                break
+            members = np.concatenate([by_bin[first[k]:first[k + 1]] for k in near[b]])
+            axis = _unit((votes[members] * weights[members, None]).sum(axis=0))
+            # a wall's voters face all around its axis; a fillet's meridians vote for axes they contain
+            if (all(abs(axis @ a) < cos_sep for a in axes)
+                    and _arc_of(normals[members], axis) >= VOTE_SPREAD * params.report_coverage_deg):
+                axes.append(axis)
+            if len(axes) >= MAX_AXES:
+                break
+    return np.array(axes)
+
+
+#: candidate axes closer than this are one (the wall fit finds the exact axis near either)
+AXIS_SEPARATION_DEG = 3.0
+#: at most this many candidate axes per mesh (X, Y, Z and the fullest vote peaks)
+MAX_AXES = 16
+
+
+def axis_votes(mesh: Mesh, params: HoleParams) -> tuple[np.ndarray, np.ndarray]:
+    """((M, 3) sign-normalised axis directions, (M,) weights, (M, 3) the voters' first normals):
+    n1 × n2 of facets sharing an edge and of smooth vertices joined by one, where the normals turn
+    by an angle a cylinder wall takes and enough to be well conditioned (weight: sine of the turn)."""
+    f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
+    shared = (mesh.edge_face_count == 2) & (f1 >= 0)
+    shared[shared] &= mesh.valid[f0[shared]] & mesh.valid[f1[shared]]
+    e = np.flatnonzero(shared)
+    vertex_normal, smooth = _vertex_normals(mesh, params)
+    ends = mesh.edges[e]
+    ends = ends[smooth[ends[:, 0]] & smooth[ends[:, 1]]]
+    pairs = ((mesh.normals[f0[e]], mesh.normals[f1[e]]), (vertex_normal[ends[:, 0]], vertex_normal[ends[:, 1]]))
+    axes, weights, voters = [], [], []
+    for n1, n2 in pairs:
+        axis = np.cross(n1, n2)
+        sine = np.linalg.norm(axis, axis=1)
+        ok = (sine >= np.sin(np.radians(VOTE_MIN_TURN_DEG))) & (sine <= np.sin(np.radians(params.max_turn_deg)))
+        ok &= np.einsum("ij,ij->i", n1, n2) > 0
+        axes.append(_sign_normalise(axis[ok] / sine[ok, None]))
+        weights.append(sine[ok])
+        voters.append(n1[ok])
+    return np.concatenate(axes), np.concatenate(weights), np.concatenate(voters)
+
+
+#: neighbouring normals turning by less than this give too uncertain an axis to vote (CAD vertex
+#: jitter tilts facets by ~0.05°, which a 2° turn turns into ~1.5° of axis)
+VOTE_MIN_TURN_DEG = 2.0
+#: direction bin: tangent of the angle on a cube face (~1.1°)
+DIRECTION_BIN = 0.02
+
+
+def _vertex_normals(mesh: Mesh, params: HoleParams) -> tuple[np.ndarray, np.ndarray]:
+    """((V, 3) area-weighted unit vertex normals, (V,) bool smooth): a vertex is smooth when every
+    facet around it turns from its normal by at most vertex_smooth_deg (not on a rim, a chamfer's
+    edge or a crease, where the vertex normal would not point at the axis)."""
+    n_vertices = len(mesh.vertices)
+    faces = mesh.faces[mesh.valid]
+    weighted = mesh.normals[mesh.valid] * mesh.areas[mesh.valid, None]
+    corners = faces.reshape(-1)
+    sums = np.column_stack([np.bincount(corners, np.repeat(weighted[:, k], 3), n_vertices) for k in range(3)])
+    length = np.linalg.norm(sums, axis=1)
+    normal = np.divide(sums, length[:, None], out=np.zeros_like(sums), where=length[:, None] > 0)
+    cosine = np.einsum("ij,ij->i", normal[corners], np.repeat(mesh.normals[mesh.valid], 3, axis=0))
+    least = np.full(n_vertices, 1.0)
+    np.minimum.at(least, corners, cosine)
+    smooth = (length > 0) & (least >= np.cos(np.radians(params.vertex_smooth_deg)))
+    return normal, smooth
+
+
+def _direction_keys(axis: np.ndarray) -> np.ndarray:
+    """(N,) int64 bin of each sign-normalised unit axis (N, 3): its cube face and position on it."""
+    face = np.abs(axis).argmax(axis=1)
+    rows = np.arange(len(axis))
+    main = axis[rows, face]
+    qa = np.round(axis[rows, (face + 1) % 3] / main / DIRECTION_BIN).astype(np.int64)
+    qb = np.round(axis[rows, (face + 2) % 3] / main / DIRECTION_BIN).astype(np.int64)
+    span = int(round(1.0 / DIRECTION_BIN)) + 2
+    return (face * (2 * span + 1) + qa + span) * (2 * span + 1) + qb + span
+
+
+def _neighbour_direction_bins(uniq: np.ndarray) -> list[np.ndarray]:
+    """For each occupied direction bin, the indices (into uniq) of it and its occupied 3×3 neighbours."""
+    span = int(round(1.0 / DIRECTION_BIN)) + 2
+    width = 2 * span + 1
+    offsets = np.array([da * width + db for da in (-1, 0, 1) for db in (-1, 0, 1)])
+    candidates = uniq[:, None] + offsets[None, :]
+    pos = np.searchsorted(uniq, candidates).clip(0, len(uniq) - 1)
+    hit = uniq[pos] == candidates
+    return [pos[i][hit[i]] for i in range(len(uniq))]
+
+
+# ------------------------------------------------------------------------------- circles along an axis
+
+
+def _walls_along(mesh: Mesh, axis: np.ndarray, smooth: _Smooth, claimed: np.ndarray, params: HoleParams) -> list[Wall]:
+    """Walls of holes running along `axis` (3,): the curved facets perpendicular to it form smooth
+    patches; those whose normals turn around it by a hole's arc hold circles; each circle is fitted
+    and verified. Marks the wall facets in `claimed`."""
+    upright = smooth.curved & ~claimed & (np.abs(mesh.normals @ axis) <= np.sin(np.radians(params.max_tilt_deg)))
+    walls: list[Wall] = []
+    for patch in _wide_patches(mesh, upright, smooth.pairs, axis, params):
+        for _ in range(MAX_CIRCLES_PER_PATCH):
+            circle = _circle_of_normals(mesh, patch, axis, params)
+            if circle is None:
+                break
+            centre, radius, members = circle
+            found = _verify(mesh, members, (axis, centre, radius), claimed, params)
+            for wall in found:
+                claimed[wall.facets] = True
+            walls.extend(found)
+            patch = patch[~np.isin(patch, members) & ~claimed[patch]]
+            if _arc_of_normals(mesh, patch, axis) < VOTE_SPREAD * params.report_coverage_deg:
+                break
+    return walls
+
+
+#: a patch holds at most this many circles (a slot joining bores, a dog bone)
+MAX_CIRCLES_PER_PATCH = 4
+#: a patch (or a circle's facets) is fitted only when its normals turn around the axis by this
+#: share of report_coverage_deg
+VOTE_SPREAD = 0.8
+
+
+def _wide_patches(mesh: Mesh, member: np.ndarray, pairs: np.ndarray, axis: np.ndarray, params: HoleParams) -> list[np.ndarray]:
+    """The pieces of the facets `member` (F,) bool joined by the smooth facet pairs (k, 2) whose normals,
+    seen along `axis`, turn around it by at least VOTE_SPREAD × report_coverage_deg; largest first."""
+    joined = pairs[member[pairs[:, 0]] & member[pairs[:, 1]]]
+    facets = np.flatnonzero(member)
+    index = np.full(len(member), -1, dtype=np.int64)
+    index[facets] = np.arange(len(facets))
+    _, labels = connected_components(len(facets), index[joined[:, 0]], index[joined[:, 1]])
+    order = np.argsort(labels, kind="stable")
+    splits = np.flatnonzero(np.diff(labels[order])) + 1
+    pieces = [facets[g] for g in np.split(order, splits) if len(g) >= 3]
+    wide = [p for p in pieces if _arc_of_normals(mesh, p, axis) >= VOTE_SPREAD * params.report_coverage_deg]
+    return sorted(wide, key=lambda p: (-float(mesh.areas[p].sum()), int(p[0])))
+
+
+def _arc_of_normals(mesh: Mesh, facets: np.ndarray, axis: np.ndarray) -> float:
+    """The arc around `axis` that the normals of `facets` span: 360° less their largest gap, degrees."""
+    return _arc_of(mesh.normals[facets], axis)
+
+
+def _arc_of(directions: np.ndarray, axis: np.ndarray) -> float:
+    """The arc around `axis` that `directions` (N, 3) span, seen along it: 360° less their largest
+    gap, degrees (0 for fewer than two)."""
+    if len(directions) < 2:
+        return 0.0
     u, v = _perpendicular(axis)
-    angles = np.sort(np.arctan2(vectors @ v, vectors @ u))
+    angles = np.sort(np.arctan2(directions @ v, directions @ u))
     gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
     return float(np.degrees(2 * np.pi - gaps.max()))
 
 
-def _off_circle(mesh: Mesh, facets: np.ndarray, axis, origin, radius, params: HoleParams) -> np.ndarray:
-    """(k,) bool: facets with a corner farther from the circle than the radial tolerance."""
-    corners = mesh.vertices[mesh.faces[facets]].reshape(-1, 3)
-    radial, _ = _cylinder_coordinates(corners, axis, origin)
-    tolerance = params.radius_tolerance * radius + params.absolute_tolerance
-    return (np.abs(np.linalg.norm(radial, axis=1) - radius) > tolerance).reshape(-1, 3).any(axis=1)
+def _circle_of_normals(mesh: Mesh, facets: np.ndarray, axis: np.ndarray, params: HoleParams):
+    """The circle, seen along `axis`, whose centre the most of the normals of `facets` point at:
+    (centre (3,), radius, member facets (k,)), or None.
 
-
-def grow_wall(mesh: Mesh, facets: np.ndarray, axis, origin, radius, params: HoleParams) -> np.ndarray:
-    """Add neighbouring facets that lie on the fitted cylinder (slivers near intersections).
-
-    Works on index sets (sorted arrays), so a hole costs in proportion to its own facets.
+    A hole wall's facet with chord midpoint q and normal m (seen along the axis) satisfies
+    q + ρ·m = centre. Candidate centres come from pairs of facets whose normals are about 90° apart
+    (where their lines meet); the one most facets agree with is refitted by least squares on them
+    and trimmed, so slot walls, flats and crossing bores joined to the wall drop out.
     """
-    members = np.unique(facets)
-    tolerance = params.radius_tolerance * radius + params.absolute_tolerance
-    sin_tol = np.sin(np.radians(params.wall_normal_deg))
-    frontier = members
-    for _ in range(4):
-        edges = mesh.face_edges[frontier].reshape(-1)
-        neighbours = np.unique(mesh.edge_faces[edges[edges >= 0]].reshape(-1))
-        neighbours = neighbours[neighbours >= 0]
-        neighbours = neighbours[~np.isin(neighbours, members, assume_unique=True) & mesh.valid[neighbours]]
-        if len(neighbours) == 0:
-            break
-        corners = mesh.vertices[mesh.faces[neighbours]]
-        radial, _ = _cylinder_coordinates(corners.reshape(-1, 3), axis, origin)
-        on_circle = (np.abs(np.linalg.norm(radial, axis=1) - radius) <= tolerance).reshape(-1, 3).all(axis=1)
-        normals = mesh.normals[neighbours]
-        centre_radial, _ = _cylinder_coordinates(corners.mean(axis=1), axis, origin)
-        facing = np.einsum("ij,ij->i", -centre_radial, normals) > 0
-        frontier = neighbours[on_circle & facing & (np.abs(normals @ axis) < sin_tol)]
-        if len(frontier) == 0:
-            break
-        members = np.union1d(members, frontier)
-    return members
+    u, v = _perpendicular(axis)
+    middle = _chord_midpoints(mesh.vertices[mesh.faces[facets]], np.broadcast_to(axis, (len(facets), 3)), mesh.normals[facets])
+    q = np.column_stack([middle @ u, middle @ v])
+    m = np.column_stack([mesh.normals[facets] @ u, mesh.normals[facets] @ v])
+    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-12)
+    weight = np.sqrt(mesh.areas[facets])
+    best = _best_centre(q, m, weight, params)
+    if best is None:
+        return None
+    cx, cy, rho = best
+    for fraction in CIRCLE_TRIM_FRACTIONS:
+        miss = np.hypot(q[:, 0] + rho * m[:, 0] - cx, q[:, 1] + rho * m[:, 1] - cy)
+        keep = np.flatnonzero(miss <= fraction * rho + params.absolute_tolerance)
+        if len(keep) < 3:
+            return None
+        rows = np.zeros((2 * len(keep), 3))
+        rows[0::2, 0], rows[1::2, 1] = 1.0, 1.0
+        rows[0::2, 2], rows[1::2, 2] = -m[keep, 0], -m[keep, 1]
+        w = np.repeat(weight[keep], 2)
+        (cx, cy, rho), *_ = np.linalg.lstsq(rows * w[:, None], q[keep].reshape(-1) * w, rcond=None)
+        if not rho > 0.5 * params.min_radius:
+            return None  # the normals point away from the centre: a boss
+    members = facets[keep]
+    if _arc_of_normals(mesh, members, axis) < VOTE_SPREAD * params.report_coverage_deg:
+        return None
+    corners = mesh.vertices[np.unique(mesh.faces[members])]
+    radius = float(np.median(np.hypot(corners @ u - cx, corners @ v - cy)))
+    centre = cx * u + cy * v + axis * float(np.median(mesh.centroids[members] @ axis))
+    return centre, radius, members
 
 
-def merge_coaxial(holes: list[_Fit], params: HoleParams) -> list[_Fit]:
-    """Join wall groups of one hole: same axis line and radius, and axial spans that touch or whose
-    gap lies inside another hole (a bore interrupted by a larger cross bore is one hole)."""
-    merged: list[_Fit] = []
-    axes = np.zeros((len(holes), 3))
-    radii = np.zeros(len(holes))
-    origins = np.zeros((len(holes), 3))
-    for hole in sorted(holes, key=lambda h: int(h.facets.min())):
-        n = len(merged)
-        # cheap vectorised pre-filter on axis direction and radius before the exact test
-        tolerance = params.radius_tolerance * hole.radius + params.absolute_tolerance
-        offset = origins[:n] - hole.origin
-        off_line = np.linalg.norm(offset - np.outer(offset @ hole.axis, hole.axis), axis=1)
-        near = np.flatnonzero((np.abs(axes[:n] @ hole.axis) >= np.cos(np.radians(0.5)))
-                              & (np.abs(radii[:n] - hole.radius) <= tolerance) & (off_line <= tolerance))
-        for i in near:
-            other = merged[i]
-            if _same_hole(hole, other, params, holes):
-                facets = np.union1d(hole.facets, other.facets)
-                lo = min(hole.span[0], _shift(other, hole)[0])
-                hi = max(hole.span[1], _shift(other, hole)[1])
-                center = hole.origin + hole.axis * (lo + hi) / 2.0
-                merged[i] = _Fit(hole.axis, center, hole.diameter, hi - lo, facets, hole.radius, (lo, hi), hole.origin)
-                break
-        else:
-            axes[n], radii[n], origins[n] = hole.axis, hole.radius, hole.origin
-            merged.append(hole)
+#: at most this many facet pairs propose centres in one patch, and this many facets judge them
+CENTRE_CANDIDATES = 64
+CENTRE_JUDGES = 1024
+
+
+def _best_centre(q: np.ndarray, m: np.ndarray, weight: np.ndarray, params: HoleParams):
+    """(cx, cy, ρ) of the centre the most facets (chord midpoints q (K, 2), unit normals m (K, 2),
+    weights (K,)) point at from about ρ away, among those proposed by facet pairs 90° apart; None
+    when no pair proposes a concave one."""
+    angle = np.arctan2(m[:, 1], m[:, 0])
+    order = np.argsort(angle, kind="stable")
+    picks = order[np.unique(np.linspace(0, len(order) - 1, min(len(order), CENTRE_CANDIDATES)).astype(np.int64))]
+    target = np.angle(np.exp(1j * (angle[picks] + np.pi / 2)))
+    pos = np.searchsorted(angle[order], target) % len(order)
+    partner = order[pos]
+    i, j = picks, partner
+    det = m[i, 0] * (-m[j, 1]) - m[i, 1] * (-m[j, 0])
+    ok = np.abs(det) > 0.5  # normals at least 30° apart
+    i, j, det = i[ok], j[ok], det[ok]
+    if len(i) == 0:
+        return None
+    w = q[j] - q[i]
+    t = (w[:, 0] * (-m[j, 1]) - w[:, 1] * (-m[j, 0])) / det
+    s = (m[i, 0] * w[:, 1] - m[i, 1] * w[:, 0]) / det
+    good = (t > 0) & (s > 0) & (np.abs(t - s) <= 0.2 * np.maximum(t, s))
+    if not good.any():
+        return None
+    centre = q[i[good]] + t[good, None] * m[i[good]]  # (C, 2)
+    rho = 0.5 * (t[good] + s[good])
+    judges = np.unique(np.linspace(0, len(q) - 1, min(len(q), CENTRE_JUDGES)).astype(np.int64))
+    qj, mj = q[judges], m[judges]
+    rel = centre[:, None, :] - qj[None, :, :]  # (C, J, 2)
+    along = np.einsum("ckj,kj->ck", rel, mj)
+    off = np.abs(rel[..., 0] * mj[None, :, 1] - rel[..., 1] * mj[None, :, 0])
+    agree = (off <= 0.03 * rho[:, None] + params.absolute_tolerance) & (np.abs(along - rho[:, None]) <= 0.1 * rho[:, None])
+    score = agree @ weight[judges]
+    b = int(np.argmax(score))
+    return float(centre[b, 0]), float(centre[b, 1]), float(rho[b])
+
+
+#: trimming of the circle-of-normals fit: facets missing the centre by more than these fractions
+#: of ρ are left out of the next fit
+CIRCLE_TRIM_FRACTIONS = (0.1, 0.03)
+
+
+def _chord_midpoints(corners: np.ndarray, axis: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(M, 3) midpoints, seen along `axis` (M, 3), of facets (M, 3, 3) with `normal` (M, 3): the middle
+    of each facet's extent along its chord direction axis × normal. A wall facet seen along the axis
+    is a chord of the circle, and the line from its midpoint along the normal passes the centre
+    (the triangle's centroid, a third of the way along the chord, does not)."""
+    chord = _unit_rows(np.cross(axis, normal))
+    along = np.einsum("ijk,ik->ij", corners, chord)
+    middle = 0.5 * (along.min(axis=1) + along.max(axis=1))
+    return corners[:, 0] + (middle - along[:, 0])[:, None] * chord
+
+
+# ----------------------------------------------------------------------------------------- walls
+
+
+def _verify(mesh: Mesh, seeds: np.ndarray, start, claimed: np.ndarray, params: HoleParams) -> list[Wall]:
+    """The wall pieces on the cylinder suggested by `seeds` (facets) and `start` = (axis, point,
+    radius): fit robustly to the seeds, collect the facets within a band around the fit, refit on
+    the pieces that hold seeds, then collect the facets on it within the tolerance."""
+    first = _straight_if_mostly(mesh, seeds, start[0], params)
+    fit = _trimmed_fit(mesh.vertices[np.unique(mesh.faces[first])], start, params)
+    if fit is None:
+        return []
+    for band in ROUGH_BANDS:
+        on = _wall_facets(mesh, *fit, params, band * fit[2] + _tolerance(fit[2], params)) & ~claimed
+        seeded = [p for p in _pieces(mesh, np.flatnonzero(on)) if np.isin(p, seeds).any()]
+        if not seeded:
+            return []
+        wall = _straight_if_mostly(mesh, np.concatenate(seeded), fit[0], params)
+        fit = _trimmed_fit(mesh.vertices[np.unique(mesh.faces[wall])], fit, params)
+        if fit is None:
+            return []
+    axis, origin, radius = fit
+    on = np.flatnonzero(_wall_facets(mesh, *fit, params, _tolerance(radius, params)) & ~claimed)
+    walls = []
+    for piece in _pieces(mesh, _straight_if_mostly(mesh, on, axis, params)):
+        if len(piece) < 2:
+            continue
+        lo, hi = _axial_span(mesh, piece, axis, origin)
+        walls.append(Wall(axis, origin, radius, (lo, hi), _coverage_deg(mesh, [piece], axis, origin), piece))
+    return walls
+
+
+def _straight_if_mostly(mesh: Mesh, facets: np.ndarray, axis: np.ndarray, params: HoleParams) -> np.ndarray:
+    """`facets` of a wall, less the tilted ones when the straight ones (parallel to the axis) alone
+    go around it: the tilted ones are then the first rows of a fillet or chamfer within the band.
+    Banded walls, whose facets tilt alternately, keep them all."""
+    straight = np.abs(mesh.normals[facets] @ axis) <= np.sin(np.radians(STRAIGHT_DEG))
+    if straight.all() or _arc_of_normals(mesh, facets[straight], axis) < VOTE_SPREAD * params.report_coverage_deg:
+        return facets
+    return facets[straight]
+
+
+#: wall facets tilted by at most this are straight (CAD vertex jitter tilts short facets by ~1°)
+STRAIGHT_DEG = 1.5
+#: half-widths of the bands (fractions of the radius) in which a rough start collects its wall
+ROUGH_BANDS = (0.03,)
+#: robust fitting: drop vertices farther from the fit than these fractions of the radius, then than
+#: twice and once the tolerance
+FIT_TRIM_FRACTIONS = (0.1, 0.03)
+
+
+def _tolerance(radius: float, params: HoleParams) -> float:
+    """The radial distance a wall vertex may have from its circle, mm."""
+    return params.radius_tolerance * radius + params.absolute_tolerance
+
+
+def _trimmed_fit(points: np.ndarray, start, params: HoleParams):
+    """Cylinder fitted to `points` (N, 3) from `start`, refitted without the points far from it (a
+    chamfer's or fillet's ring beside a wall) while the rest hold at least half; None if it fails."""
+    fit = _fit_cylinder(points, *start)
+    if fit is None:
+        return None
+    keep = points
+    for fraction in (*FIT_TRIM_FRACTIONS, None, None):
+        axis, origin, radius = fit
+        limit = fraction * radius if fraction is not None else 2 * _tolerance(radius, params)
+        residual = np.abs(_distance_to_line(keep, origin[None, :], axis[None, :]) - radius)
+        inside = residual <= max(limit, _tolerance(radius, params))
+        if inside.all():
+            continue
+        if inside.sum() < max(5, 0.5 * len(points)):
+            return fit if residual.max() <= 2 * _tolerance(radius, params) else None
+        keep = keep[inside]
+        fit = _fit_cylinder(keep, *fit)
+        if fit is None:
+            return None
+    return fit
+
+
+def _wall_facets(mesh: Mesh, axis, origin, radius: float, params: HoleParams, tolerance: float) -> np.ndarray:
+    """(F,) bool: facets whose corners lie within `tolerance` (mm) of the cylinder, whose normal is
+    perpendicular to the axis within max_tilt_deg and faces it within facing_deg."""
+    rel = mesh.vertices - origin
+    axial = rel @ axis
+    radial = rel - axial[:, None] * axis
+    distance = np.linalg.norm(radial, axis=1)
+    on_vertex = np.abs(distance - radius) <= tolerance
+    on = on_vertex[mesh.faces].all(axis=1) & mesh.valid
+    idx = np.flatnonzero(on)
+    n = mesh.normals[idx]
+    along = n @ axis
+    across = n - along[:, None] * axis
+    towards = -radial[mesh.faces[idx]].mean(axis=1)
+    facing = np.einsum("ij,ij->i", across, towards)
+    scale = np.linalg.norm(across, axis=1) * np.linalg.norm(towards, axis=1)
+    good = (np.abs(along) <= np.sin(np.radians(params.max_tilt_deg))) & (facing >= np.cos(np.radians(params.facing_deg)) * scale)
+    on[idx[~good]] = False
+    return on
+
+
+def _pieces(mesh: Mesh, facets: np.ndarray) -> list[np.ndarray]:
+    """Connected pieces of the facet set `facets` (k,), joined through shared vertices (robust to
+    T-junctions and unwelded seams); each piece sorted, pieces in order of their lowest facet."""
+    if len(facets) == 0:
+        return []
+    corners = mesh.faces[facets]
+    verts, inverse = np.unique(corners.reshape(-1), return_inverse=True)
+    k = len(facets)
+    _, labels = connected_components(k + len(verts), np.repeat(np.arange(k), 3), k + inverse.reshape(-1))
+    labels = labels[:k]
+    order = np.argsort(labels, kind="stable")
+    splits = np.flatnonzero(np.diff(labels[order])) + 1
+    return [np.sort(facets[g]) for g in np.split(order, splits)]
+
+
+def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: int = 8):
+    """Least-squares cylinder (axis (3,), origin (3,), radius) through points (N, 3), from a start;
+    None when the fit does not hold (too few points, diverged)."""
+    if len(points) < 5:
+        return None
+    axis = _unit(axis)
+    origin = np.asarray(origin, dtype=np.float64)
+    radius = float(radius)
+    for _ in range(iterations):
+        u, v = _perpendicular(axis)
+        rel = points - origin
+        z = rel @ axis
+        origin = origin + axis * z.mean()
+        z = z - z.mean()
+        x, y = (points - origin) @ u, (points - origin) @ v
+        d = np.hypot(x, y)
+        if np.any(d == 0):
+            return None
+        ru, rv = x / d, y / d
+        jac = np.column_stack([-ru, -rv, -ru * z, -rv * z, -np.ones_like(d)])
+        step, *_ = np.linalg.lstsq(jac, -(d - radius), rcond=1e-9)
+        origin = origin + step[0] * u + step[1] * v
+        axis = _unit(axis + step[2] * u + step[3] * v)
+        radius += step[4]
+        if not np.isfinite(radius) or radius <= 0:
+            return None
+        if np.abs(step).max() < 1e-10:
+            break
+    return _sign_normalise(axis[None, :])[0], origin, float(radius)
+
+
+def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, float]:
+    axial = (mesh.vertices[np.unique(mesh.faces[facets])] - origin) @ axis
+    return float(axial.min()), float(axial.max())
+
+
+def _coverage_deg(mesh: Mesh, pieces: list[np.ndarray], axis, origin) -> float:
+    """Arc of the axis that the facets of `pieces` surround together, degrees: the union of each
+    facet's angular interval about the axis."""
+    facets = np.concatenate(pieces)
+    u, v = _perpendicular(axis)
+    corners = mesh.vertices[mesh.faces[facets]] - origin  # (k, 3, 3)
+    angle = np.arctan2(corners @ v, corners @ u)  # (k, 3)
+    middle = np.arctan2((corners @ v).mean(axis=1), (corners @ u).mean(axis=1))
+    rel = np.angle(np.exp(1j * (angle - middle[:, None])))
+    start = np.mod(middle + rel.min(axis=1), 2 * np.pi)
+    length = rel.max(axis=1) - rel.min(axis=1)
+    return float(np.degrees(_union_length(start, length)))
+
+
+def _union_length(start: np.ndarray, length: np.ndarray) -> float:
+    """Total length of the union of arcs [start, start + length] on a circle of 2π, radians."""
+    start = np.concatenate([start, start - 2 * np.pi])  # arcs crossing 0 also seen from below
+    length = np.concatenate([length, length])
+    order = np.argsort(start)
+    start, end = start[order], start[order] + length[order]
+    reach = np.maximum.accumulate(end)
+    new = np.concatenate([[True], start[1:] > reach[:-1]])
+    lo = start[new]
+    hi = np.maximum.reduceat(end, np.flatnonzero(new))
+    lo, hi = np.clip(lo, 0.0, 2 * np.pi), np.clip(hi, 0.0, 2 * np.pi)
+    return float(np.clip(hi - lo, 0.0, None).sum())
+
+
+# --------------------------------------------------------------------------- pieces, steps, holes
+
+
+def _coaxial(a: Wall, b: Wall, params: HoleParams, same_radius: bool) -> bool:
+    if abs(a.axis @ b.axis) < np.cos(np.radians(1.0)):
+        return False
+    small = min(a.radius, b.radius)
+    tolerance = params.radius_tolerance * small + params.absolute_tolerance
+    offset = b.origin - a.origin
+    if np.linalg.norm(offset - (offset @ a.axis) * a.axis) > max(4 * tolerance, 0.01 * small):
+        return False
+    equal = abs(a.radius - b.radius) <= 2 * tolerance
+    return equal if same_radius else not equal
+
+
+def _gap(a: Wall, b: Wall) -> tuple[float, float]:
+    """(start, end) along a's axis of the gap between a and b (end < start when they overlap)."""
+    shift = float((b.origin - a.origin) @ a.axis)
+    sign = 1.0 if b.axis @ a.axis > 0 else -1.0
+    blo, bhi = sorted((shift + sign * b.span[0], shift + sign * b.span[1]))
+    if blo >= a.span[1]:
+        return a.span[1], blo
+    if a.span[0] >= bhi:
+        return bhi, a.span[0]
+    return 0.0, -1.0
+
+
+class _Surface:
+    """The mesh's valid facets with their bounding boxes, for segment tests along hole axes."""
+
+    def __init__(self, mesh: Mesh):
+        self.triangles = mesh.triangles[mesh.valid]  # (k, 3, 3)
+        self.lo, self.hi = self.triangles.min(axis=1), self.triangles.max(axis=1)
+
+    def open_between(self, wall: Wall, gap: tuple[float, float]) -> bool:
+        """Does the wall's axis run through open space (no surface) over the gap (start, end) along it?"""
+        lo, hi = gap
+        if hi <= lo:
+            return True
+        return not self.hits(wall.origin + wall.axis * lo, wall.origin + wall.axis * hi)
+
+    def hits(self, p: np.ndarray, q: np.ndarray) -> bool:
+        """Does the segment p–q (3,) cross a facet (Möller–Trumbore on the facets whose box it meets)?"""
+        near = np.flatnonzero(np.all(self.lo <= np.maximum(p, q), axis=1) & np.all(self.hi >= np.minimum(p, q), axis=1))
+        tri = self.triangles[near]
+        d = q - p
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        h = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, h)
+        ok = np.abs(det) > 1e-18
+        inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+        s = p - tri[:, 0]
+        bu = np.einsum("ij,ij->i", s, h) * inv
+        qv = np.cross(s, e1)
+        bv = (qv @ d) * inv
+        t = np.einsum("ij,ij->i", qv, e2) * inv
+        return bool(np.any(ok & (bu >= 0) & (bv >= 0) & (bu + bv <= 1) & (t > 1e-9) & (t < 1 - 1e-9)))
+
+
+def _union_find_groups(n: int, pairs: list[tuple[int, int]]) -> list[list[int]]:
+    a = np.array([p[0] for p in pairs], dtype=np.int64)
+    b = np.array([p[1] for p in pairs], dtype=np.int64)
+    _, labels = connected_components(n, a, b)
+    groups: dict[int, list[int]] = {}
+    for i, label in enumerate(labels):
+        groups.setdefault(int(label), []).append(i)
+    return list(groups.values())
+
+
+def _merge_pieces(mesh: Mesh, surface: _Surface, walls: list[Wall], params: HoleParams) -> list[Wall]:
+    """Pieces of one cylinder become one wall where their spans overlap or the axis runs through open
+    space between them (a bore split by a slot, a groove or a cross bore)."""
+    pairs = []
+    for i, a in enumerate(walls):
+        for j in range(i + 1, len(walls)):
+            b = walls[j]
+            if not _coaxial(a, b, params, same_radius=True):
+                continue
+            gap = _gap(a, b)
+            if gap[1] <= gap[0]:  # side by side: a wall cut lengthwise
+                pairs.append((i, j))
+            elif (min(a.coverage_deg, b.coverage_deg) >= params.report_coverage_deg
+                  and gap[1] - gap[0] <= max(4.0 * a.radius, params.step_gap) and surface.open_between(a, gap)):
+                pairs.append((i, j))  # one after the other along the axis, open space between
+    merged = []
+    for group in _union_find_groups(len(walls), pairs):
+        if len(group) == 1:
+            merged.append(walls[group[0]])
+            continue
+        members = [walls[k] for k in group]
+        base = max(members, key=lambda w: len(w.facets))
+        facets = np.unique(np.concatenate([w.facets for w in members]))
+        axis, origin, radius = _fit_cylinder(mesh.vertices[np.unique(mesh.faces[facets])], base.axis, base.origin,
+                                             base.radius) or (base.axis, base.origin, base.radius)
+        span = _axial_span(mesh, facets, axis, origin)
+        merged.append(Wall(axis, origin, radius, span, _coverage_deg(mesh, [facets], axis, origin), facets))
     return merged
 
 
-def _shift(other: _Fit, hole: _Fit) -> tuple[float, float]:
-    """other's axial span in hole's axial coordinate."""
-    offset = float((other.origin - hole.origin) @ hole.axis)
-    sign = 1.0 if other.axis @ hole.axis > 0 else -1.0
-    a, b = sorted((offset + sign * other.span[0], offset + sign * other.span[1]))
-    return a, b
+def _group_steps(surface: _Surface, walls: list[Wall], params: HoleParams) -> list[list[Wall]]:
+    """Coaxial walls of other radii joined through open space along the axis, within
+    max(step_gap, the smaller radius): the steps of one hole. Each group lists its principal
+    (deepest) wall first, then the others along the axis."""
+    pairs = []
+    for i, a in enumerate(walls):
+        for j in range(i + 1, len(walls)):
+            b = walls[j]
+            if not _coaxial(a, b, params, same_radius=False):
+                continue
+            gap = _gap(a, b)
+            if gap[1] - gap[0] <= max(params.step_gap, min(a.radius, b.radius)) and surface.open_between(a, gap):
+                pairs.append((i, j))
+    groups = []
+    for group in _union_find_groups(len(walls), pairs):
+        members = [walls[k] for k in group]
+        principal = max(members, key=lambda w: (round(w.depth, 6), -w.radius))
+        others = sorted((w for w in members if w is not principal), key=lambda w: float((w.center - principal.origin) @ principal.axis))
+        groups.append([principal, *others])
+    return groups
 
 
-def _same_hole(a: _Fit, b: _Fit, params: HoleParams, others: list[_Fit]) -> bool:
-    if abs(a.axis @ b.axis) < np.cos(np.radians(0.5)):
-        return False
-    tolerance = params.radius_tolerance * a.radius + params.absolute_tolerance
-    if abs(a.radius - b.radius) > tolerance:
-        return False
-    offset = b.origin - a.origin
-    if np.linalg.norm(offset - (offset @ a.axis) * a.axis) > tolerance:
-        return False
-    lo, hi = _shift(b, a)
-    if lo <= a.span[1] + tolerance and hi >= a.span[0] - tolerance:
-        return True
-    gap_mid = (max(lo, a.span[0]) + min(hi, a.span[1])) / 2.0
-    point = a.origin + a.axis * gap_mid
-    return any(_inside(point, h) for h in others if h is not a and h is not b)
+def _hole(number: int, group: list[Wall]) -> Hole:
+    principal, *others = group
+    steps = tuple(HoleStep(principal.axis, w.diameter, w.depth, w.center, w.coverage_deg, w.facets) for w in others)
+    facets = np.unique(np.concatenate([w.facets for w in group]))
+    return Hole(number, None, principal.axis, principal.center, principal.diameter, principal.depth, facets,
+                principal.coverage_deg, steps)
 
 
-def _inside(point: np.ndarray, hole: _Fit) -> bool:
-    """Is `point` (3,) inside the cylinder of `hole`?"""
-    rel = point - hole.origin
-    axial = rel @ hole.axis
-    radial = np.linalg.norm(rel - axial * hole.axis)
-    return radial < hole.radius and hole.span[0] <= axial <= hole.span[1]
+# ----------------------------------------------------------------------------------------- geometry
 
 
-def _fit_circle(mesh: Mesh, facets: np.ndarray, axis: np.ndarray):
-    """Least-squares circle of the facets' corners projected along `axis`; (origin (3,), radius)."""
-    corners = mesh.vertices[np.unique(mesh.faces[facets])]
-    u, v = _perpendicular(axis)
-    x, y = corners @ u, corners @ v
-    design = np.column_stack([x, y, np.ones_like(x)])
-    try:
-        (a, b, c), *_ = np.linalg.lstsq(design, x * x + y * y, rcond=None)
-    except np.linalg.LinAlgError:
-        return None
-    cx, cy = a / 2.0, b / 2.0
-    r2 = c + cx * cx + cy * cy
-    if not np.isfinite(r2) or r2 <= 0:
-        return None
-    # one Gauss-Newton refinement of the geometric fit
-    radius = float(np.sqrt(r2))
-    for _ in range(3):
-        dx, dy = x - cx, y - cy
-        dist = np.hypot(dx, dy)
-        jac = np.column_stack([-dx / dist, -dy / dist, -np.ones_like(dist)])
-        step, *_ = np.linalg.lstsq(jac, -(dist - radius), rcond=None)
-        cx, cy, radius = cx + step[0], cy + step[1], radius + step[2]
-    origin = cx * u + cy * v
-    return origin, float(radius)
+def _distance_to_line(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(N,) distances of points (N, 3) from the lines through point (N, 3) along axis (N, 3)."""
+    rel = points - point
+    return np.linalg.norm(rel - np.einsum("ij,ij->i", rel, axis)[:, None] * axis, axis=1)
 
 
-def _cylinder_coordinates(points: np.ndarray, axis: np.ndarray, origin: np.ndarray):
-    """(radial vectors (N, 3) from the axis line, axial coordinates (N,))."""
-    rel = points - origin
-    axial = rel @ axis
-    return rel - axial[:, None] * axis, axial
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of (N, 3) `v` scaled to unit length (zero rows stay zero)."""
+    length = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v), where=length > 0)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
 
 
 def _perpendicular(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (u, v) completing `axis` to a right-handed orthonormal frame."""
     x, y, z = (float(c) for c in axis)
     if abs(x) <= abs(y) and abs(x) <= abs(z):  # cross with the axis' smallest coordinate direction
         u = np.array([0.0, z, -y])

@@ -64,7 +64,7 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -145,9 +145,14 @@ class HoleWeights:
 
     Attributes:
         omega: hole id → ω_i, over the holes counted as holes; the values sum to 1 (empty when no
-            holes count).
+            holes count) unless the file names several walls (steps) of one hole: the hole then
+            weighs as its most important named wall.
         names: hole id → the requirements file's name, for the named holes (empty without a file,
-            so callers can set Hole.name from it).
+            so callers can set Hole.name from it); where a file names several walls of one hole, the
+            name of its principal wall (else the first name).
+        wall_omega: hole id → {wall index → ω} for the holes whose walls the file names one by one
+            (wall 0 is the principal wall, k the k-th step; see Hole.walls); the hole's other walls
+            weigh omega[id]. wall_names: hole id → {wall index → name}, likewise.
         rest_ids: ids of detected holes the file does not name, ascending. They count with the rest
             of the part (σ2), not in `omega`.
         method: "tfn-ahp" (file judgments) or "equal" (no file, or a file without judgments).
@@ -159,6 +164,25 @@ class HoleWeights:
     rest_ids: tuple[int, ...]
     method: str
     consistency_ratio: float | None
+    wall_omega: dict[int, dict[int, float]] = field(default_factory=dict)
+    wall_names: dict[int, dict[int, str]] = field(default_factory=dict)
+
+    def facet_groups(self, holes: Sequence[Hole]) -> tuple[list[np.ndarray], list[float]]:
+        """(facet index arrays, ω of each) of the counted holes, for facet_coefficients: a hole's
+        facets at its ω, or, where the file names its walls one by one, each wall at its own ω."""
+        groups, omegas = [], []
+        for h in holes:
+            if h.id in self.rest_ids or h.id not in self.omega:
+                continue
+            named = self.wall_omega.get(h.id)
+            if not named:
+                groups.append(h.facets)
+                omegas.append(self.omega[h.id])
+                continue
+            for k, wall in enumerate(h.walls()):
+                groups.append(wall.facets)
+                omegas.append(named.get(k, self.omega[h.id]))
+        return groups, omegas
 
 
 # ---------------------------------------------------------------------------------------------
@@ -473,30 +497,33 @@ def describe_holes(holes: Sequence[Hole], point: np.ndarray | None = None, limit
     return "detected holes: " + "; ".join(parts)
 
 
-def select_holes(holes: Sequence[Hole], requirements: Requirements) -> dict[str, int]:
-    """Map each requirements hole name to the id of the detected hole it picks (rules in the module docstring).
+def select_holes(holes: Sequence[Hole], requirements: Requirements) -> dict[str, tuple[int, int]]:
+    """Map each requirements hole name to (hole id, wall index) of the detected wall it picks: the
+    rules in the module docstring, applied to every coaxial wall of every hole (Hole.walls: 0 is the
+    principal wall, k the k-th step).
 
     Raises:
-        UserError: a selector matches no hole, two holes equally, or two selectors pick one hole.
+        UserError: a selector matches no wall, two walls equally, or two selectors pick one wall.
             The message lists the detected holes compactly, nearest first.
     """
     path = requirements.path
-    picked: dict[str, int] = {}
-    by_hole: dict[int, str] = {}
+    walls = [(int(h.id), k, w) for h in holes for k, w in enumerate(h.walls())]
+    picked: dict[str, tuple[int, int]] = {}
+    by_wall: dict[tuple[int, int], str] = {}
     for sel in requirements.selectors:
         key = f"[holes.{sel.name}]"
         point = np.asarray(sel.near, dtype=np.float64)
         listing = describe_holes(holes, point)
         if not holes:
             raise UserError(f"{path}: {key} cannot be matched: no holes were detected in the part; remove the file or check the STL")
-        s = _axis_segment_distance(point, holes)
-        margins = np.array([_margin(h.diameter) for h in holes])
+        s = _axis_segment_distance(point, [w for _, _, w in walls])
+        margins = np.array([_margin(w.diameter) for _, _, w in walls])
         near_ok = s <= margins + 1e-9
         if sel.diameter is not None:
             tol = max(DIAMETER_REL_TOL * sel.diameter, DIAMETER_ABS_TOL_MM)
-            dia_ok = np.array([abs(float(h.diameter) - sel.diameter) <= tol + 1e-9 for h in holes])
+            dia_ok = np.array([abs(float(w.diameter) - sel.diameter) <= tol + 1e-9 for _, _, w in walls])
         else:
-            dia_ok = np.ones(len(holes), dtype=bool)
+            dia_ok = np.ones(len(walls), dtype=bool)
         ok = near_ok & dia_ok
         if not ok.any():
             if sel.diameter is not None and near_ok.any():
@@ -509,19 +536,36 @@ def select_holes(holes: Sequence[Hole], requirements: Requirements) -> dict[str,
         cand = cand[np.argsort(s[cand], kind="stable")]
         best = int(cand[0])
         if len(cand) > 1 and s[cand[1]] - s[best] <= TIE_MM:
-            a, b = holes[best], holes[int(cand[1])]
+            (ia, _, a), (ib, _, b) = walls[best], walls[int(cand[1])]
             raise UserError(
-                f"{path}: {key} is ambiguous: CH{a.id} (Ø{float(a.diameter):.2f}) and CH{b.id} (Ø{float(b.diameter):.2f}) "
+                f"{path}: {key} is ambiguous: CH{ia} (Ø{float(a.diameter):.2f}) and CH{ib} (Ø{float(b.diameter):.2f}) "
                 f"are equally near {_fmt(point)}; add diameter = ... or move near; {listing}"
             )
-        hid = int(holes[best].id)
-        if hid in by_hole:
+        hid, k, _ = walls[best]
+        if (hid, k) in by_wall:
             raise UserError(
-                f"{path}: {key} and [holes.{by_hole[hid]}] both pick CH{hid}; move one near point or add diameter; {listing}"
+                f"{path}: {key} and [holes.{by_wall[(hid, k)]}] both pick CH{hid}; move one near point or add diameter; {listing}"
             )
-        by_hole[hid] = sel.name
-        picked[sel.name] = hid
+        by_wall[(hid, k)] = sel.name
+        picked[sel.name] = (hid, k)
     return picked
+
+
+def _by_hole(picked: dict[str, tuple[int, int]], omega_of: dict[str, float], order: Sequence[str]):
+    """(omega, names, wall_omega, wall_names) per hole id from the names' picks and weights: a hole
+    weighs as its most important named wall and is called by its principal wall's name (else the
+    first); holes named on more than one wall keep each wall's weight and name."""
+    omega: dict[int, float] = {}
+    walls: dict[int, dict[int, float]] = {}
+    wall_names: dict[int, dict[int, str]] = {}
+    for name in order:
+        hid, k = picked[name]
+        omega[hid] = max(omega.get(hid, 0.0), omega_of[name])
+        walls.setdefault(hid, {})[k] = omega_of[name]
+        wall_names.setdefault(hid, {})[k] = name
+    names = {hid: w.get(0, next(iter(w.values()))) for hid, w in wall_names.items()}
+    several = {hid for hid, w in walls.items() if len(w) > 1}
+    return omega, names, {h: walls[h] for h in several}, {h: wall_names[h] for h in several}
 
 
 def assign_weights(holes: Sequence[Hole], requirements: Requirements | None = None) -> HoleWeights:
@@ -545,24 +589,16 @@ def assign_weights(holes: Sequence[Hole], requirements: Requirements | None = No
         )
     picked = select_holes(holes, requirements)
     order = list(requirements.order)
-    names = {picked[name]: name for name in order}
-    rest = tuple(sorted(int(h.id) for h in holes if int(h.id) not in names))
     if requirements.source == "none":
-        return HoleWeights(
-            omega={picked[name]: 1.0 / len(order) for name in order},
-            names=names,
-            rest_ids=rest,
-            method="equal",
-            consistency_ratio=None,
-        )
-    try:
-        result = tfn_ahp(requirements.tfn, labels=order, max_cr=CR_LIMIT)
-    except UserError as exc:
-        raise UserError(f"{requirements.path}: [judgments] {exc}") from None
-    return HoleWeights(
-        omega={picked[name]: float(w) for name, w in zip(order, result.weights)},
-        names=names,
-        rest_ids=rest,
-        method="tfn-ahp",
-        consistency_ratio=float(result.consistency_ratio),
-    )
+        omega, names, walls, wall_names = _by_hole(picked, {name: 1.0 / len(order) for name in order}, order)
+        method, cr = "equal", None
+    else:
+        try:
+            result = tfn_ahp(requirements.tfn, labels=order, max_cr=CR_LIMIT)
+        except UserError as exc:
+            raise UserError(f"{requirements.path}: [judgments] {exc}") from None
+        omega, names, walls, wall_names = _by_hole(picked, {name: float(w) for name, w in zip(order, result.weights)}, order)
+        method, cr = "tfn-ahp", float(result.consistency_ratio)
+    rest = tuple(sorted(int(h.id) for h in holes if int(h.id) not in names))
+    return HoleWeights(omega=omega, names=names, rest_ids=rest, method=method, consistency_ratio=cr, wall_omega=walls,
+                       wall_names=wall_names)

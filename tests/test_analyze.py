@@ -46,6 +46,7 @@ def test_trestle_turns_its_important_bore_vertical(tmp_path):
     """Paper: the trestle's optimum is (any θx, 90°) — CH5 (axis X, weight 0.5181) becomes vertical."""
     doc = run_analyze(tmp_path, "trestle", "--objective", "seed", requirements=seed_requirements("trestle"))
     weights = {h["name"]: h["weight"] for h in doc["holes"]}
+    weights |= {s["name"]: s["weight"] for h in doc["holes"] for s in h["steps"] if s["name"]}  # counterbores
     assert weights["CH5"] == pytest.approx(0.5181, abs=1e-4)
     assert weights["CH1"] == pytest.approx(0.0591, abs=1e-4)
     u = np.array(doc["orientation"]["build_direction"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
@@ -15,42 +17,83 @@ from tests.fixtures.parts import all_parts, truth_facets
 PARTS = all_parts()
 
 
-def match(holes, truth):
-    """Pair each true hole with the detected hole nearest to it (same axis line, diameter)."""
+@dataclass(frozen=True)
+class Wall:
+    """One coaxial wall of a detected hole: its principal wall or one of its steps."""
+
+    hole: object
+    axis: np.ndarray
+    center: np.ndarray
+    diameter: float
+    depth: float
+    facets: np.ndarray
+
+
+def walls(holes) -> list[Wall]:
+    """Every wall of every detected hole: the principal (the hole's facets less its steps') and the steps."""
+    out = []
+    for h in holes:
+        step_facets = np.concatenate([s.facets for s in h.steps]) if h.steps else np.zeros(0, dtype=np.int64)
+        out.append(Wall(h, h.axis, h.center, h.diameter, h.depth, np.setdiff1d(h.facets, step_facets)))
+        out.extend(Wall(h, h.axis, s.center, s.diameter, s.depth, s.facets) for s in h.steps)
+    return out
+
+
+def match(found: list[Wall], truth):
+    """Pair each true wall with the detected wall nearest to it (same axis line, diameter)."""
     pairs = {}
     for t in truth:
         best, score = None, np.inf
-        for h in holes:
-            offset = h.center - t.center
+        for w in found:
+            offset = w.center - t.center
             off_axis = np.linalg.norm(offset - (offset @ t.axis) * t.axis)
-            s = off_axis + abs(h.diameter - t.diameter) + 10 * (1 - abs(h.axis @ t.axis))
+            s = off_axis + abs(w.diameter - t.diameter) + 10 * (1 - abs(w.axis @ t.axis))
             if s < score:
-                best, score = h, s
+                best, score = w, s
         pairs[t.name] = best
     return pairs
 
 
+def same_axis_line(a, b) -> bool:
+    offset = b.center - a.center
+    return abs(a.axis @ b.axis) > np.cos(np.radians(0.5)) and np.linalg.norm(offset - (offset @ a.axis) * a.axis) < 0.05
+
+
 @pytest.mark.parametrize("name", sorted(PARTS))
 def test_holes_match_ground_truth(name):
+    """Every true wall is found, as a hole or as a step of one, with its axis, diameter, depth, centre
+    and facets; coaxial walls that meet along the axis (counterbores, reliefs) are steps of one hole."""
     part = PARTS[name]()
     mesh = mesh_from_triangles(part.triangles)
     holes = detect_holes(mesh)
-    assert len(holes) == len(part.holes), f"{name}: found {[(round(h.diameter, 3), round(h.depth, 3)) for h in holes]}"
-    pairs = match(holes, part.holes)
-    assert len({id(h) for h in pairs.values()}) == len(holes)
+    found = walls(holes)
+    assert len(found) == len(part.holes), f"{name}: found {[(round(w.diameter, 3), round(w.depth, 3)) for w in found]}"
+    pairs = match(found, part.holes)
+    assert len({id(w) for w in pairs.values()}) == len(found)
     for truth in part.holes:
-        hole = pairs[truth.name]
-        angle = np.degrees(np.arccos(min(1.0, abs(hole.axis @ truth.axis))))
+        wall = pairs[truth.name]
+        angle = np.degrees(np.arccos(min(1.0, abs(wall.axis @ truth.axis))))
         assert angle < 0.5, f"{truth.name}: axis off by {angle:.3f}°"
-        assert abs(hole.diameter - truth.diameter) <= max(0.01 * truth.diameter, 0.02), truth.name
-        assert abs(hole.depth - truth.depth) <= 0.02 * truth.depth + 0.05, f"{truth.name}: depth {hole.depth} vs {truth.depth}"
-        offset = hole.center - truth.center
+        assert abs(wall.diameter - truth.diameter) <= max(0.01 * truth.diameter, 0.02), truth.name
+        assert abs(wall.depth - truth.depth) <= 0.02 * truth.depth + 0.05, f"{truth.name}: depth {wall.depth} vs {truth.depth}"
+        offset = wall.center - truth.center
         assert np.linalg.norm(offset) < 0.05 + 0.02 * truth.depth, truth.name
         expected = set(truth_facets(part.triangles, truth).tolist())
-        found = set(hole.facets.tolist())
-        tp = len(expected & found)
-        assert tp / len(found) >= 0.98, f"{truth.name}: precision {tp / len(found):.3f}"
+        got = set(wall.facets.tolist())
+        tp = len(expected & got)
+        assert tp / len(got) >= 0.98, f"{truth.name}: precision {tp / len(got):.3f}"
         assert tp / len(expected) >= 0.98, f"{truth.name}: recall {tp / len(expected):.3f}"
+    for a in part.holes:  # steps of one hole exactly when the truths meet along one axis line
+        for b in part.holes:
+            if a.name < b.name:
+                meet = same_axis_line(a, b) and _touch(a, b)
+                assert (pairs[a.name].hole is pairs[b.name].hole) == meet, f"{a.name}, {b.name}"
+
+
+def _touch(a, b) -> bool:
+    """Do the true walls a and b (on one axis line) meet end to end, within 1 mm?"""
+    ta, tb = a.center @ a.axis, b.center @ a.axis
+    return abs(ta - tb) <= (a.depth + b.depth) / 2 + 1.0
 
 
 def test_convex_cylinders_are_not_holes():

@@ -84,7 +84,7 @@ def test_report_writes_page_figures_and_numbers(report_dir, doc):
     names = sorted(os.listdir(report_dir))
     assert names == sorted(["report.html", "report.json"] + list(doc["figures"]))
     assert len(doc["figures"]) == 5
-    assert len(doc["holes"]) == 6
+    assert len(doc["holes"]) == 4  # the trestle's six walls: two of them counterbores, steps of CH1 and CH2
     keys = [c["key"] for c in doc["cases"]]
     assert keys == ["original_uniform", "optimal_uniform", "optimal_adaptive"]
     orig, opt_u, opt_a = doc["cases"]

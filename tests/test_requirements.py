@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -247,13 +248,13 @@ def sel(name, near, diameter=None):
 
 def test_select_by_point():
     picked = select_holes(HOLES, req_of(sel("pin", (5.0, 3.0, 10.0)), sel("bolt", (40.5, 33.0, 5.2))))
-    assert picked == {"pin": 3, "bolt": 4}
+    assert picked == {"pin": (3, 0), "bolt": (4, 0)}
 
 
 def test_select_by_point_on_wall_and_beyond_end():
     # a point on the Ø3 pin wall (1.5 mm off axis = its margin 1.5 mm) and 0.8 mm past its end
-    assert select_holes(HOLES, req_of(sel("a", (5.0, 4.5, 10.0)))) == {"a": 3}
-    assert select_holes(HOLES, req_of(sel("b", (9.8, 3.0, 10.0)))) == {"b": 3}
+    assert select_holes(HOLES, req_of(sel("a", (5.0, 4.5, 10.0)))) == {"a": (3, 0)}
+    assert select_holes(HOLES, req_of(sel("b", (9.8, 3.0, 10.0)))) == {"b": (3, 0)}
 
 
 def test_two_selectors_picking_one_hole():
@@ -263,15 +264,36 @@ def test_two_selectors_picking_one_hole():
 
 def test_coaxial_steps_pick_by_depth_then_diameter():
     # inside the Ø6 bore's depth: the Ø6 bore, even though the Ø10 counterbore's capsule reaches it
-    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 34.0)))) == {"b": 1}
+    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 34.0)))) == {"b": (1, 0)}
     # at the step (z = 36) both are equally near: ambiguous, the message asks for a diameter
     with pytest.raises(UserError) as info:
         select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 36.0))))
     msg = str(info.value)
     assert "ambiguous" in msg and "CH1" in msg and "CH2" in msg and "diameter" in msg
     # diameter disambiguates (within 5 % / 0.2 mm)
-    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 36.0), diameter=6.1))) == {"b": 1}
-    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 36.0), diameter=10.3))) == {"b": 2}
+    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 36.0), diameter=6.1))) == {"b": (1, 0)}
+    assert select_holes(HOLES, req_of(sel("b", (10.0, 12.0, 36.0), diameter=10.3))) == {"b": (2, 0)}
+
+
+def test_steps_of_one_hole_are_named_one_by_one():
+    """A counterbored hole is one hole with a step; a file may still name the bore and the
+    counterbore apart: each wall keeps its own weight, the hole weighs as the more important one."""
+    from holeopt.holes import HoleStep
+
+    step = HoleStep(np.array([0.0, 0.0, 1.0]), 10.0, 4.0, np.array([10.0, 12.0, 38.0]), 360.0, np.arange(4, 8))
+    stepped = replace(hole(1, (10, 12, 28), (0, 0, 1), 6.0, 16.0), facets=np.arange(8), steps=(step,))
+    holes = [stepped, HOLES[2]]
+    req = req_of(sel("bore", (10.0, 12.0, 30.0)), sel("seat", (10.0, 12.0, 38.5), diameter=10.0), sel("pin", (5.0, 3.0, 10.0)),
+                 source="matrix", tfn_matrix=np.array([[[1, 1, 1], [2, 3, 4], [4, 5, 6]], [[1 / 4, 1 / 3, 1 / 2], [1, 1, 1], [2, 3, 4]],
+                                              [[1 / 6, 1 / 5, 1 / 4], [1 / 4, 1 / 3, 1 / 2], [1, 1, 1]]]))
+    assert select_holes(holes, req) == {"bore": (1, 0), "seat": (1, 1), "pin": (3, 0)}
+    w = assign_weights(holes, req)
+    assert w.names == {1: "bore", 3: "pin"} and w.wall_names == {1: {0: "bore", 1: "seat"}}
+    assert set(w.wall_omega[1]) == {0, 1} and w.wall_omega[1][0] > w.wall_omega[1][1]
+    assert w.omega[1] == w.wall_omega[1][0]
+    groups, omegas = w.facet_groups(holes)
+    assert [g.tolist() for g in groups] == [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 2, 3]]
+    assert omegas == [w.wall_omega[1][0], w.wall_omega[1][1], w.omega[3]]
 
 
 def test_diameter_that_matches_nothing():

@@ -168,8 +168,7 @@ def wve_landscape(analysis, n: int | None = None) -> tuple[np.ndarray, np.ndarra
     from holeopt.orientation import direction_for_angles, facet_coefficients, wve
 
     mesh, opts, weights = analysis.mesh, analysis.options, analysis.weights
-    counted = [h for h in analysis.holes if h.id not in weights.rest_ids]
-    coefficients = facet_coefficients(len(mesh.faces), [h.facets for h in counted], [weights.omega[h.id] for h in counted], opts.sigma1)
+    coefficients = facet_coefficients(len(mesh.faces), *weights.facet_groups(analysis.holes), opts.sigma1)
     n = n or landscape_grid(len(mesh.faces))
     angles = np.linspace(0.0, 180.0, n)
     tx, ty = np.meshgrid(angles, angles)  # [iy, ix]
