@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${1:-$(command -v python3.11 || command -v python3)}
 work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+trap 'rm -rf "$work" build' EXIT  # build/: setuptools' leftovers of the non-editable install
 "$python" -m venv "$work/venv"
 pip=("$work/venv/bin/pip" --quiet --no-cache-dir)
 PIP_CONSTRAINT= "${pip[@]}" install --upgrade pip setuptools
