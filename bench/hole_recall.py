@@ -44,9 +44,9 @@ def part_files(models: Path) -> list[Path]:
 
 def measure(path: Path, spacing: float, min_depth: float) -> dict:
     """Reference scan, detection and their pairing for one part."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     reference = scan(path, spacing)
-    reference_s = time.perf_counter() - start
+    reference_s, reference_cpu_s = time.perf_counter() - start, time.process_time() - cpu
     start = time.perf_counter()
     detected = detect_holes(load_stl(path))
     detect_s = time.perf_counter() - start
@@ -68,6 +68,7 @@ def measure(path: Path, spacing: float, min_depth: float) -> dict:
         "worst_diameter_error": _worst(diameter_errors),
         "worst_axis_error_deg": _worst(axis_errors),
         "reference_s": reference_s,
+        "reference_cpu_s": reference_cpu_s,
         "detect_s": detect_s,
     }
 
@@ -75,8 +76,9 @@ def measure(path: Path, spacing: float, min_depth: float) -> dict:
 def miss_causes(triangles, bore, spacing: float) -> list[str]:
     """What sets a missed reference bore apart, from the mesh alone: "tilted" (axis not X, Y or Z),
     "interrupted" (coverage < 359°: slotted, teardrop, D), "banded N%" (N ≥ 25 % of its principal
-    wall's facets have no edge along the axis: rings turned by half a segment), "stepped" (more than one step),
-    "crossed" (partly absent along its depth), "shallow" (seen < 2 mm deep); "other" if none."""
+    wall's facets have no edge along the axis: rings turned by half a segment), "stepped" (more
+    than one step), "crossed" (partly absent along its depth), "shallow" (seen < 2 mm deep);
+    "other" if none."""
     causes = []
     if len(axis_name(bore.axis)) > 2:
         causes.append("tilted")
@@ -134,6 +136,7 @@ def totals(rows: list[dict]) -> dict:
         "worst_diameter_error": max(diameters, key=abs) if diameters else None,
         "worst_axis_error_deg": max(axes, key=abs) if axes else None,
         "reference_s": sum(r["reference_s"] for r in rows),
+        "reference_cpu_s": sum(r["reference_cpu_s"] for r in rows),
         "detect_s": sum(r["detect_s"] for r in rows),
     }
 
@@ -162,7 +165,8 @@ def tables(rows: list[dict], total: dict, min_depth: float) -> str:
         f"precision {total['precision']:.3f} ({total['true']} true, {total['false']} false; "
         f"{total['unverified']} unverified), worst diameter error {_mm(total['worst_diameter_error'])} mm, "
         f"worst axis error {total['worst_axis_error_deg'] or 0:.3f}°",
-        f"time: reference {total['reference_s']:.1f} s, detector {total['detect_s']:.1f} s",
+        f"time: reference {total['reference_s']:.1f} s wall ({total['reference_cpu_s']:.1f} s CPU), "
+        f"detector {total['detect_s']:.1f} s wall",
     ]
     misses = [(line, causes) for r in rows for line, causes in zip(r["missed"], r["missed_causes"])]
     lines += ["", f"missed ({len(misses)}), by first cause ({', '.join(CAUSES)}):"]

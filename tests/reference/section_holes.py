@@ -58,7 +58,7 @@ circles of fewer than 6 corners or steps over 45° (coarser than an octagon); wa
 are off the cylinder and whose facets are not parallel to its axis.
 
 Speed, measured on this 2-core machine (one process, while other jobs shared it): all 53 parts of
-../shared/models, X/Y/Z and the extra directions at the default 0.1 mm: 14.5 s of CPU (21 s wall);
+../shared/models, X/Y/Z and the extra directions at the default 0.1 mm: 14.2 s of CPU (19 s wall);
 the slowest part, Foot_Rear_Right_FRS_x1 (36 480 facets, 8 directions), 1.3 s. Deterministic: the
 same mesh gives the same bores in the same order.
 """
