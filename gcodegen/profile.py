@@ -24,6 +24,9 @@ from types import MappingProxyType
 from typing import Any
 
 from holeopt.errors import UserError
+from holeopt.placement import PlacementParams
+
+_PLACEMENT = PlacementParams()  # the [orient] defaults are holeopt.placement's
 
 FLAVORS = ("marlin2", "marlin", "klipper", "reprapfirmware")
 
@@ -127,6 +130,14 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "support_interface_layers": ("int", 2, ">=0"),
         "support_interface_density": ("float", 70.0, "0..100"),
         "support_min_area": ("float", 0.5, ">=0"),
+    },
+    "orient": {  # when --orient auto leaves the as-shipped orientation (holeopt.placement)
+        "min_gain": ("float", 100.0 * _PLACEMENT.min_gain, "0..100"),
+        "tie": ("float", 100.0 * _PLACEMENT.tie, "0..100"),
+        "max_height_ratio": ("float", _PLACEMENT.max_height_ratio, ">0"),
+        "min_contact_ratio": ("float", _PLACEMENT.min_contact_ratio, ">=0"),
+        "max_overhang_ratio": ("float", _PLACEMENT.max_overhang_ratio, ">=0"),
+        "overhang_slack": ("float", _PLACEMENT.overhang_slack_mm2, ">=0"),
     },
     "material": {
         "name": ("str", "PLA", None),

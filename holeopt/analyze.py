@@ -6,6 +6,7 @@ them and turns the result into the JSON and the readable report of `stl2gcode an
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -14,7 +15,9 @@ from holeopt import layers as layer_table
 from holeopt.features import FeatureLines, extract_feature_lines
 from holeopt.holes import Hole, detect_holes
 from holeopt.mesh import Mesh
-from holeopt.orientation import Orientation, facet_coefficients, optimize_orientation, per_group_ve
+from holeopt.errors import UserError
+from holeopt.orientation import CERTIFY_RTOL, Alternative, Orientation, facet_coefficients, optimize_orientation, per_group_ve
+from holeopt.placement import PlacementChoice, PlacementParams, choose_placement, resting_placements
 from holeopt.requirements import HoleWeights, assign_weights, load_requirements
 
 
@@ -26,7 +29,10 @@ class AnalyzeOptions:
     layer_thickness: d of the WVE objective; d_min / d_max / cusp: layer limits and cusp threshold δmax;
     first_layer: first layer height (None: d_max clamped to the limits' default, see holeopt.layers);
     rest: "max" (the paper: the rest of the part at d_max) or "cusp"; seed: GA seed.
-    orientation: None to optimise, or (θx, θy) in degrees to keep a given one.
+    orientation: None to choose one, or (θx, θy) in degrees to keep a given one.
+    policy: how one is chosen — "printable" (a resting face the holes gain from clearly, else as
+    shipped: holeopt.placement) or "holes-only" (the paper's WVE optimum over every direction).
+    placement: when a printable placement leaves the as-shipped one (holeopt.placement).
     """
 
     requirements: str | None = None
@@ -41,6 +47,8 @@ class AnalyzeOptions:
     rest: str = "max"
     seed: int = 0
     orientation: tuple[float, float] | None = None
+    policy: str = "printable"
+    placement: PlacementParams = PlacementParams()
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +57,9 @@ class Analysis:
 
     oriented: the mesh rotated to the chosen orientation, resting on z = 0.
     cusp_all: (L,) max cusp per layer over all facets; cusp_holes: (H, L) per hole.
+    optimum: the paper's WVE optimum over every direction (the search's result, with its
+    certificate); orientation is the one chosen, which is the optimum under policy "holes-only".
+    placement: the printable placements and the choice between them (policy "printable"), or None.
     """
 
     mesh: Mesh
@@ -64,6 +75,8 @@ class Analysis:
     hole_ve: list[float]
     hole_ve_original: list[float]
     options: AnalyzeOptions
+    optimum: Orientation | None = None
+    placement: PlacementChoice | None = None
 
 
 def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
@@ -75,7 +88,9 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
     holes = [replace(h, name=weights.names.get(h.id)) for h in holes]
     groups, omegas = weights.facet_groups(holes)
     coefficients = facet_coefficients(len(mesh.faces), groups, omegas, options.sigma1)
-    orientation = optimize_orientation(
+    if options.policy not in POLICIES:
+        raise UserError(f"unknown orientation policy {options.policy!r}; use one of {', '.join(POLICIES)}")
+    optimum = optimize_orientation(
         mesh.normals,
         mesh.areas,
         coefficients,
@@ -86,7 +101,31 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
         sigma1=options.sigma1,
         fixed=options.orientation,
     )
-    return Analysis(mesh, features, holes, weights, orientation, *_oriented_stage(mesh, holes, orientation, options), options)
+    orientation, placement = optimum, None
+    if options.orientation is None and options.policy == "printable":
+        candidates = resting_placements(mesh, coefficients, options.layer_thickness, options.objective, options.placement)
+        placement = choose_placement(candidates, has_holes=bool(groups), params=options.placement)
+        orientation = placed_orientation(optimum, placement)
+    return Analysis(mesh, features, holes, weights, orientation, *_oriented_stage(mesh, holes, orientation, options), options,
+                    optimum, placement)
+
+
+POLICIES = ("printable", "holes-only")
+
+
+def placed_orientation(optimum: Orientation, placement: PlacementChoice) -> Orientation:
+    """The Orientation of the chosen placement. Its error bound is how far its WVE may lie above the
+    global minimum that the optimum's search proved (inf when the search proved none), and it is
+    certified only when that bound is within the search's certificate tolerance: then the
+    placement is itself a global optimum of the hole error."""
+    c = placement.chosen
+    lower = optimum.wve - optimum.error_bound
+    bound = max(0.0, c.wve - lower) if np.isfinite(lower) else math.inf
+    closed = optimum.certified and bound <= CERTIFY_RTOL * max(c.wve, optimum.wve) + 1e-12
+    alternatives = tuple(Alternative(p.theta_x, p.theta_y, p.build_direction, p.wve) for p in placement.equals)
+    return replace(optimum, theta_x=c.theta_x, theta_y=c.theta_y, rotation=c.rotation, build_direction=c.build_direction,
+                   wve=c.wve, alternatives=alternatives or (Alternative(c.theta_x, c.theta_y, c.build_direction, c.wve),),
+                   certified=bool(closed), error_bound=float(bound))
 
 
 def _oriented_stage(mesh: Mesh, holes: list[Hole], orientation: Orientation, options: AnalyzeOptions) -> tuple:
@@ -192,6 +231,7 @@ def to_json(analysis: Analysis) -> dict:
                 {"theta_x": _r(a.theta_x, 4), "theta_y": _r(a.theta_y, 4), "build_direction": _r(a.build_direction), "wve": _r(a.wve)}
                 for a in o.alternatives
             ],
+            **_choice_doc(analysis),
         },
         "layers": {
             "table": [[_r(t), _r(h)] for t, h in zip(analysis.table.tops, analysis.table.heights)],
@@ -202,6 +242,35 @@ def to_json(analysis: Analysis) -> dict:
             "cusp": opts.cusp,
             "max_cusp_holes": _r([float(np.nanmax(row)) if np.isfinite(row).any() else 0.0 for row in analysis.cusp_holes]),
             "misaligned_flat_faces": [_r(list(m)) for m in analysis.misaligned],
+        },
+    }
+
+
+def _choice_doc(analysis: Analysis) -> dict:
+    """The orientation block's policy, reason, the optimum over every direction and the placements."""
+    opts, best = analysis.options, analysis.optimum
+    if opts.orientation is not None:
+        return {"policy": "fixed", "reason": "orientation given on the command line", "optimum": None, "placement": None}
+    optimum = None if best is None else {
+        "theta_x": _r(best.theta_x, 4), "theta_y": _r(best.theta_y, 4), "build_direction": _r(best.build_direction),
+        "wve": _r(best.wve), "certified": bool(best.certified), "error_bound": _r(best.error_bound),
+    }
+    choice = analysis.placement
+    if choice is None:
+        return {"policy": opts.policy, "reason": "the hole error's optimum over every direction (--orient holes-only)",
+                "optimum": optimum, "placement": None}
+    return {
+        "policy": opts.policy,
+        "reason": choice.reason,
+        "optimum": optimum,
+        "placement": {
+            "reference": choice.reference.label,
+            "candidates": [
+                {"label": c.label, "theta_x": _r(c.theta_x, 4), "theta_y": _r(c.theta_y, 4), "build_direction": _r(c.build_direction),
+                 "wve": _r(c.wve), "height": _r(c.height, 3), "bed_contact_mm2": _r(c.contact_mm2, 2),
+                 "overhang_mm2": _r(c.overhang_mm2, 2), "stable": c.stable, "refused": why, "chosen": c is choice.chosen}
+                for c, why in zip(choice.candidates, choice.blocked)
+            ],
         },
     }
 
@@ -242,14 +311,54 @@ def format_report(analysis: Analysis) -> str:
     lines.append(f"\nOrientation ({o['search']}, {o['objective']}): θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}°, "
                  f"build direction {_fmt3(o['build_direction'], 4)}" + ("" if o["certified"] else f" (not certified; bound {o['error_bound']:.3g} mm³)" if o["error_bound"] is not None else " (not certified)"))
     lines.append(f"  WVE {o['wve']:.4f} mm³ (original orientation {o['wve_original']:.4f} mm³)")
-    for a in o["alternatives"][1:]:  # the first is the optimum itself
-        lines.append(f"  alternative: θx = {a['theta_x']:.2f}°, θy = {a['theta_y']:.2f}°, WVE {a['wve']:.4f}")
+    lines.append(f"  {o['reason']}")
+    if o["placement"] is not None:
+        best = o["optimum"]
+        lines.append(f"  the hole error's optimum over every direction: {best['wve']:.4f} mm³ at build direction "
+                     f"{_fmt3(best['build_direction'], 3)} (--orient holes-only)")
+        lines.extend(_placement_table(o["placement"]["candidates"]))
+    else:
+        for a in o["alternatives"][1:]:  # the first is the optimum itself
+            lines.append(f"  alternative: θx = {a['theta_x']:.2f}°, θy = {a['theta_y']:.2f}°, WVE {a['wve']:.4f}")
     lay = doc["layers"]
     lines.append(f"\nLayers: {lay['adaptive_count']} hole-adaptive ({lay['d_min']}–{lay['d_max']} mm, cusp {lay['cusp']} mm) "
                  f"vs {lay['uniform_count']} uniform at {lay['d_min']} mm")
-    for m in lay["misaligned_flat_faces"]:
-        lines.append(f"  flat face at z = {m[0]:.3f} mm met at {m[1]:.3f} mm ({m[2]:.2f} mm²): layer limits too tight")
+    note = misaligned_summary(analysis.misaligned, analysis.options.d_min)
+    if note:
+        lines.append(f"  {note}")
     return "\n".join(lines)
+
+
+def misaligned_summary(misaligned, d_min: float) -> str | None:
+    """One line on the flat faces no layer top falls on ((z_wanted, z_got, area) each), with what to
+    do about it, or None when every flat face is met."""
+    if not misaligned:
+        return None
+    z = sorted(m[0] for m in misaligned)
+    where = ", ".join(f"{v:.2f}" for v in z[:4]) + (", …" if len(z) > 4 else "")
+    off = max(abs(m[1] - m[0]) for m in misaligned)
+    area = sum(m[2] for m in misaligned)
+    faces = "flat face" if len(z) == 1 else "flat faces"
+    return (f"{len(z)} {faces} ({area:.1f} mm² at z = {where} mm) fall inside a layer, up to {off:.3f} mm from its top: "
+            f"a hole's end or the first layer needs a boundary closer than the minimum layer height ({d_min:g} mm); "
+            f"a lower --min-layer lets a layer end on them")
+
+
+#: the readable report lists at most this many placements (the chosen, then the stable ones by hole error)
+REPORT_PLACEMENTS = 8
+
+
+def _placement_table(candidates: list[dict]) -> list[str]:
+    """Readable lines of the placements: the chosen first, then the ones that rest by themselves."""
+    shown = sorted((c for c in candidates if c["stable"] or c["chosen"]), key=lambda c: (not c["chosen"], c["wve"]))
+    lines = [f"  {'placement':<44} {'WVE mm³':>9} {'height':>7} {'on bed':>8} {'overhang':>9}  refused because"]
+    for c in shown[:REPORT_PLACEMENTS]:
+        mark = "*" if c["chosen"] else " "
+        lines.append(f" {mark}{c['label'][:44]:<44} {c['wve']:>9.4f} {c['height']:>7.1f} {c['bed_contact_mm2']:>8.0f} "
+                     f"{c['overhang_mm2']:>9.0f}  {c['refused'] or ''}")
+    if len(shown) > REPORT_PLACEMENTS:
+        lines.append(f"  … {len(shown) - REPORT_PLACEMENTS} more (analyze --json lists them all)")
+    return lines
 
 
 def _fmt3(values, digits: int = 2) -> str:

@@ -55,7 +55,8 @@ s ≤ max(1 mm, 0.5 × its diameter). A point on the wall or near the axis there
 does a point up to that margin beyond either end. With `diameter`, only holes whose diameter is
 within max(5 %, 0.2 mm) of it count. The candidate with the smallest s wins. If another candidate is
 within 0.1 mm of it (coaxial steps picked at the step), the selector is ambiguous and the error asks
-for `diameter`.
+for `diameter`. Every coaxial wall of a hole (its principal wall and its steps, Hole.walls) is
+selected on its own: a file may name a counterbore and its bore apart, each keeping its weight.
 """
 
 from __future__ import annotations

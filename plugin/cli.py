@@ -19,7 +19,7 @@ import json
 import sys
 
 from holeopt.errors import UserError
-from plugin.options import add_analysis_options, analyze_options_from
+from plugin.options import add_analysis_options, add_orient_argument, analyze_options_from
 
 SUBCOMMANDS = ("analyze", "weights", "estimate", "twin", "export-3mf", "report", "install-cura-plugin")
 
@@ -30,6 +30,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     if command == "analyze":
         parser.add_argument("stl", metavar="PART.stl")
         add_analysis_options(parser)
+        add_orient_argument(parser)
         parser.add_argument("--json", metavar="OUT.json", help="write the analysis as JSON")
     elif command == "weights":
         parser.add_argument("matrix", metavar="MATRIX.json", help="n×n list of [a, b, c] TFN judgments")

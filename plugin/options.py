@@ -42,24 +42,28 @@ def analyze_options_from(args) -> AnalyzeOptions:
     d_max = args.max_layer if args.max_layer is not None else 0.3
     if not 0 < d_min <= d_max:
         raise UserError(f"--min-layer {d_min} / --max-layer {d_max}: need 0 < min ≤ max")
+    policy, fixed = parse_orient(getattr(args, "orient", "auto"))
     return AnalyzeOptions(
         requirements=args.requirements, search=args.search, objective=args.objective, sigma1=args.sigma1,
         layer_thickness=args.layer_thickness, d_min=d_min, d_max=d_max, cusp=args.cusp,
-        first_layer=args.first_layer, rest=args.rest, seed=args.seed,
+        first_layer=args.first_layer, rest=args.rest, seed=args.seed, orientation=fixed, policy=policy,
     )
 
 
-def parse_orient(text: str) -> tuple[float, float] | None | str:
-    """'auto' → None; 'keep' → (0, 0); 'THX,THY' → (θx, θy)."""
+def parse_orient(text: str) -> tuple[str, tuple[float, float] | None]:
+    """(policy, fixed angles) of --orient: 'auto' → the printable placement (holeopt.placement);
+    'holes-only' → the paper's WVE optimum over every direction; 'keep' → (0°, 0°); 'THX,THY' → those."""
     if text == "auto":
-        return None
+        return "printable", None
+    if text == "holes-only":
+        return "holes-only", None
     if text == "keep":
-        return (0.0, 0.0)
+        return "printable", (0.0, 0.0)
     try:
         thx, thy = (float(v) for v in text.split(","))
     except ValueError:
-        raise UserError(f"--orient {text}: give auto, keep or two angles in degrees like 90,0") from None
-    return (thx, thy)
+        raise UserError(f"--orient {text}: give auto, holes-only, keep or two angles in degrees like 90,0") from None
+    return "printable", (thx, thy)
 
 
 def add_profile_arguments(parser: argparse.ArgumentParser, default_printer: str | None = DEFAULT_PRINTER,
@@ -77,8 +81,11 @@ def add_profile_arguments(parser: argparse.ArgumentParser, default_printer: str 
 
 
 def add_orient_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--orient", default="auto", metavar="auto|keep|THX,THY",
-                        help="auto: optimise (default); keep: as in the STL; or θx,θy in degrees")
+    parser.add_argument("--orient", default="auto", metavar="auto|holes-only|keep|THX,THY",
+                        help="auto (default): as shipped, unless resting on another face lowers the hole error "
+                             "clearly without a taller part, less bed contact or more overhang; holes-only: the "
+                             "orientation of least hole error over every direction (the paper's); keep: as in the "
+                             "STL; or θx,θy in degrees")
 
 
 def load_profile_from(args):
@@ -106,4 +113,16 @@ def analysis_options_for(args, profile, d_max_default: float | None = None):
         resolved.max_layer = top if d_max_default is None else min(max(float(d_max_default), resolved.min_layer), top)
     if resolved.first_layer is None:
         resolved.first_layer = float(p.first_layer_height)
-    return replace(analyze_options_from(resolved), orientation=parse_orient(getattr(args, "orient", "auto")))
+    return replace(analyze_options_from(resolved), placement=placement_params(profile))
+
+
+def placement_params(profile):
+    """holeopt.placement.PlacementParams from the profile's [orient] section and print.support_angle."""
+    from holeopt.placement import PlacementParams
+
+    o = profile["orient"]
+    return PlacementParams(
+        min_gain=float(o["min_gain"]) / 100.0, tie=float(o["tie"]) / 100.0, max_height_ratio=float(o["max_height_ratio"]),
+        min_contact_ratio=float(o["min_contact_ratio"]), max_overhang_ratio=float(o["max_overhang_ratio"]),
+        overhang_slack_mm2=float(o["overhang_slack"]), support_angle=float(profile.print.support_angle),
+    )

@@ -74,6 +74,12 @@ def orientation_candidates(orientation, limit: int = MAX_CANDIDATES) -> list[dic
     return out
 
 
+def _placement_candidate(p) -> dict:
+    """A holeopt.placement.Placement as a tie-break candidate ({theta_x, theta_y, rotation, build_direction, wve})."""
+    return {"theta_x": p.theta_x, "theta_y": p.theta_y, "rotation": p.rotation, "build_direction": p.build_direction,
+            "wve": p.wve}
+
+
 def _table_for(analysis, layers: str, layer_height: float | None, options):
     from holeopt.layers import uniform_layers
 
@@ -127,10 +133,12 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
                comment_style: str = "prusaslicer", progress: bool | None = None, jobs: int | None = None) -> dict:
     """Analyse `stl_path`, slice it with `profile` and write G-code to `out_path`.
 
-    With supports on (profile print.support not "none"), an optimised orientation and several
-    symmetric optima (`orientation_candidates`: alternatives and antipodes, at most MAX_CANDIDATES),
-    every candidate is sliced in memory and the one with the least estimated build time is written
-    (ties within TIE_TOLERANCE: the least support volume) — the paper's gearbox tie-break (§5).
+    The orientation is analyze's: with --orient auto a printable placement (holeopt.placement); when
+    several placements are as good for the holes, each is sliced in memory and the one with the
+    least estimated build time is written (ties within TIE_TOLERANCE: the least support volume) —
+    the paper's gearbox tie-break (§5), with or without supports. With --orient holes-only and
+    supports on, the WVE optimum's symmetric optima (`orientation_candidates`: alternatives and
+    antipodes, at most MAX_CANDIDATES) are compared the same way.
 
     Returns the `--summary` document: the analyze JSON (of the chosen orientation) plus a `gcode`
     block; `orientation.candidates` and `orientation.choice_reason` say what was compared.
@@ -145,9 +153,12 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     mesh = load_stl(stl_path)
     analysis = analyze(mesh, options)
     support = str(profile.print.support)
-    every = orientation_candidates(analysis.orientation, limit=10**6) if options.orientation is None else []
+    if analysis.placement is not None:  # printable placements: equals are compared by real build time
+        every = [_placement_candidate(p) for p in analysis.placement.equals]
+    else:
+        every = orientation_candidates(analysis.orientation, limit=10**6) if options.orientation is None else []
     candidates = every[:MAX_CANDIDATES]
-    if support != "none" and len(candidates) > 1:
+    if len(candidates) > 1 and (support != "none" or analysis.placement is not None):
         runs = []
         for k, c in enumerate(candidates):
             an = analysis if k == 0 else reoriented(analysis, c["theta_x"], c["theta_y"], c["rotation"], c["wve"])
@@ -160,7 +171,10 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
             atomic_write_text(out_path, result.text)
         result = dc_replace(result, path=str(out_path) if out_path else "")
         cand_docs = [_candidate_doc(c, r, k == best) for k, (c, (_, r)) in enumerate(zip(candidates, runs))]
-        reason = f"{len(candidates)} symmetric optima sliced with support '{support}'; chose the " + reason
+        what = "placements as good for the holes" if analysis.placement is not None else "symmetric optima"
+        reason = f"{len(candidates)} {what} sliced with support '{support}'; chose the " + reason
+        if analysis.placement is not None:
+            reason = analysis.placement.reason + "; " + reason
         if len(every) > MAX_CANDIDATES:
             reason += f" (the first {MAX_CANDIDATES} of {len(every)} candidates, by WVE)"
     else:
@@ -172,6 +186,8 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
         cand_docs = [_candidate_doc(first, result, True)]
         if options.orientation is not None:
             reason = "orientation given on the command line (--orient); no tie-break"
+        elif analysis.placement is not None:
+            reason = analysis.placement.reason
         elif support == "none":
             reason = (f"support none: the WVE optimum is kept; the build-time tie-break between its "
                       f"{len(every)} symmetric optima (alternatives and antipodes) runs only with supports on")
@@ -188,6 +204,7 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
 
 def run_slice(args) -> int:
     from gcodegen.profile import load_profile
+    from holeopt.analyze import misaligned_summary
     from holeopt.fileio import atomic_write_text
     from plugin.options import analysis_options_for
 
@@ -215,6 +232,9 @@ def run_slice(args) -> int:
             print(f"   {mark} θx = {c['theta_x']:7.2f}°, θy = {c['theta_y']:7.2f}°  WVE {c['wve']:.4f} mm³  "
                   f"support {c['support_volume_mm3']:9.1f} mm³  time {c['estimated_time_s']:9.1f} s")
     print(f"  orientation choice: {o.get('choice_reason', '')}")
+    note = misaligned_summary([tuple(m) for m in lay["misaligned_flat_faces"]], lay["d_min"])
+    if note:
+        print(f"  {note}")
     if g["support"]["mode"] != "none":
         print(f"  support ({g['support']['mode']}): {g['support']['volume_mm3']:.1f} mm³ over {g['support']['layers']} layers")
     print(f"  wrote {args.output}")

@@ -44,7 +44,7 @@ def test_json_has_the_documented_keys(tmp_path):
 
 def test_trestle_turns_its_important_bore_vertical(tmp_path):
     """Paper: the trestle's optimum is (any θx, 90°) — CH5 (axis X, weight 0.5181) becomes vertical."""
-    doc = run_analyze(tmp_path, "trestle", "--objective", "seed", requirements=seed_requirements("trestle"))
+    doc = run_analyze(tmp_path, "trestle", "--objective", "seed", "--orient", "holes-only", requirements=seed_requirements("trestle"))
     weights = {h["name"]: h["weight"] for h in doc["holes"]}
     weights |= {s["name"]: s["weight"] for h in doc["holes"] for s in h["steps"] if s["name"]}  # counterbores
     assert weights["CH5"] == pytest.approx(0.5181, abs=1e-4)
@@ -59,7 +59,7 @@ def test_trestle_turns_its_important_bore_vertical(tmp_path):
 
 def test_gearbox_has_the_symmetric_pair_of_optima(tmp_path):
     """Paper: the gearbox's optimum is (90°, 0°) or (90°, 180°)."""
-    doc = run_analyze(tmp_path, "gearbox", "--objective", "seed", requirements=seed_requirements("gearbox"))
+    doc = run_analyze(tmp_path, "gearbox", "--objective", "seed", "--orient", "holes-only", requirements=seed_requirements("gearbox"))
     o = doc["orientation"]
     assert abs(o["build_direction"][1]) == pytest.approx(1.0, abs=1e-6)
     assert o["theta_x"] == pytest.approx(90.0, abs=1e-6)
@@ -69,15 +69,15 @@ def test_gearbox_has_the_symmetric_pair_of_optima(tmp_path):
 
 
 def test_ga_is_never_better_than_exact(tmp_path):
-    exact = run_analyze(tmp_path, "gearbox", "--objective", "seed")
-    ga = run_analyze(tmp_path, "gearbox", "--objective", "seed", "--search", "ga", "--seed", "3")
+    exact = run_analyze(tmp_path, "gearbox", "--objective", "seed", "--orient", "holes-only")
+    ga = run_analyze(tmp_path, "gearbox", "--objective", "seed", "--search", "ga", "--seed", "3", "--orient", "holes-only")
     assert exact["orientation"]["wve"] <= ga["orientation"]["wve"] + 1e-9
 
 
 def test_flat_aware_keeps_a_plate_flat(tmp_path):
     doc = run_analyze(tmp_path, "plate_through_holes")
     assert abs(doc["orientation"]["build_direction"][2]) == pytest.approx(1.0, abs=1e-9)
-    seed = run_analyze(tmp_path, "plate_through_holes", "--objective", "seed")
+    seed = run_analyze(tmp_path, "plate_through_holes", "--objective", "seed", "--orient", "holes-only")
     assert abs(seed["orientation"]["build_direction"][2]) < 0.5  # eq. 22 stands the plate on its edge
 
 

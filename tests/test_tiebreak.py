@@ -16,9 +16,9 @@ from holeopt.analyze import AnalyzeOptions
 from holeopt.mesh import save_stl
 from plugin.cli import main
 from plugin.slice_cli import TIE_TOLERANCE, _choose, orientation_candidates, slice_file
-from tests.fixtures.parts import TO_Z, box, cylinder, gearbox, subtract, to_triangles, union
+from tests.fixtures.parts import TO_X, TO_Z, box, cylinder, gearbox, subtract, to_triangles, union
 
-FAST = AnalyzeOptions(objective="seed", d_min=0.1, d_max=0.3, first_layer=0.2)
+FAST = AnalyzeOptions(objective="seed", d_min=0.1, d_max=0.3, first_layer=0.2, policy="holes-only")
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,7 @@ def gearbox_stl(tmp_path_factory):
 def test_gearbox_support_decides_between_plus_and_minus_y(gearbox_stl, tmp_path, capsys):
     out, summary = tmp_path / "g.gcode", tmp_path / "g.json"
     code = main([str(gearbox_stl), "-o", str(out), "--summary", str(summary), "--objective", "seed",
-                 "--support", "everywhere", "--min-layer", "0.1"])
+                 "--support", "everywhere", "--min-layer", "0.1", "--orient", "holes-only"])
     assert code == 0
     doc = json.loads(summary.read_text())
     o = doc["orientation"]
@@ -79,7 +79,8 @@ def test_flat_face_beats_resting_on_a_boss(tmp_path):
     stl = tmp_path / "boss.stl"
     save_stl(stl, to_triangles(part))
     profile = load_profile("prusa_mk3s", "pla", ["print.support=buildplate"])
-    doc = slice_file(str(stl), str(tmp_path / "b.gcode"), profile, AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2))
+    options = AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2, policy="holes-only")
+    doc = slice_file(str(stl), str(tmp_path / "b.gcode"), profile, options)
     cands = doc["orientation"]["candidates"]
     dirs = {tuple(np.round(c["build_direction"], 6)): c for c in cands}
     assert (0.0, 0.0, 1.0) in dirs and (0.0, 0.0, -1.0) in dirs
@@ -88,6 +89,27 @@ def test_flat_face_beats_resting_on_a_boss(tmp_path):
     assert up["support_volume_mm3"] == 0.0 and down["support_volume_mm3"] > 500
     assert up["estimated_time_s"] < down["estimated_time_s"]
     assert np.allclose(doc["orientation"]["build_direction"], [0, 0, 1], atol=1e-9)
+    # a printable placement never rests on the boss: only the flat face is a candidate, nothing is sliced twice
+    auto = slice_file(str(stl), str(tmp_path / "a.gcode"), profile, AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2))
+    assert len(auto["orientation"]["candidates"]) == 1
+    assert np.allclose(auto["orientation"]["build_direction"], [0, 0, 1], atol=1e-9)
+    upside = next(c for c in auto["orientation"]["placement"]["candidates"] if c["label"].startswith("upside down"))
+    assert not upside["chosen"] and upside["refused"]
+
+
+def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
+    """Two resting faces equally good for the holes (±X of a cube with a hole along X) are both sliced,
+    with supports off too, and the faster is written: the paper's build-time tie-break."""
+    cube = subtract(box((0, 0, 0), (20, 20, 20)), [cylinder((-1, 10, 10), TO_X, 4.0, 22, 64)])
+    stl = tmp_path / "cube.stl"
+    save_stl(stl, to_triangles(cube))
+    doc = slice_file(str(stl), str(tmp_path / "c.gcode"), load_profile("prusa_mk3s", "pla"),
+                     AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2))
+    o = doc["orientation"]
+    assert len(o["candidates"]) >= 2 and sum(c["chosen"] for c in o["candidates"]) == 1
+    chosen = next(c for c in o["candidates"] if c["chosen"])
+    assert chosen["estimated_time_s"] == min(c["estimated_time_s"] for c in o["candidates"])
+    assert "turned" in o["choice_reason"] and "sliced with support 'none'" in o["choice_reason"]
 
 
 def test_choose_breaks_time_ties_by_support():

@@ -227,8 +227,10 @@ class StlToGcodeHolesPlugin(Extension):
         def done(docs: List[dict]) -> None:
             self.applyOrientations(nodes, docs)
             lines = [f"{n.getName()}: θx = {d['orientation'].get('theta_x')}°, θy = {d['orientation'].get('theta_y')}°, "
-                     f"WVE {d['orientation'].get('wve_original')} → {d['orientation'].get('wve')}" for n, d in zip(nodes, docs)]
-            _message("Rotated for hole accuracy (Ctrl+Z undoes):\n" + "\n".join(lines), "Orient for hole accuracy", lifetime=15)
+                     f"WVE {d['orientation'].get('wve_original')} → {d['orientation'].get('wve')}"
+                     + (f"\n  {d['orientation']['reason']}" if d["orientation"].get("reason") else "")
+                     for n, d in zip(nodes, docs)]
+            _message("Oriented for hole accuracy (Ctrl+Z undoes):\n" + "\n".join(lines), "Orient for hole accuracy", lifetime=15)
 
         self._inBackground("Orient for hole accuracy", lambda: self.analyzeNodes(nodes), done)
 

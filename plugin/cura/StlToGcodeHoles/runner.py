@@ -174,11 +174,17 @@ def hole_report(doc: Mapping[str, Any]) -> str:
     lines = [f"{len(holes)} hole(s) found"]
     for h in holes:
         extra = " (counted with the rest)" if h.get("counted_as_rest") else ""
+        if h.get("steps"):
+            extra += ", with " + ", ".join(f"a Ø {_f(s.get('diameter'), 2)} × {_f(s.get('depth'), 2)} mm step" for s in h["steps"])
+        if h.get("coverage_deg") is not None and h["coverage_deg"] < 355:
+            extra += f", open ({_f(h['coverage_deg'], 0)}° of its circle)"
         lines.append(f"  {h.get('name', h.get('id'))}: Ø {_f(h.get('diameter'), 2)} mm, depth {_f(h.get('depth'), 2)} mm, "
                      f"axis {[round(float(a), 3) for a in h.get('axis', [])]}, weight {_f(h.get('weight'))}{extra}")
     lines.append(f"Orientation: θx = {_f(o.get('theta_x'), 2)}°, θy = {_f(o.get('theta_y'), 2)}° "
                  f"({o.get('search', '?')} search)")
     lines.append(f"WVE: {_f(o.get('wve_original'), 4)} as loaded → {_f(o.get('wve'), 4)} oriented")
+    if o.get("reason"):
+        lines.append(f"Why: {o['reason']}")
     lines.append(f"Layers: {layers.get('adaptive_count', '?')} hole-aware (d {layers.get('d_min', '?')}–"
                  f"{layers.get('d_max', '?')} mm) vs {layers.get('uniform_count', '?')} uniform at d_min")
     return "\n".join(lines)
