@@ -525,7 +525,7 @@ def _verify(mesh: Mesh, seeds: np.ndarray, start, claimed: np.ndarray, params: H
         if len(piece) < 2:
             continue
         lo, hi = _axial_span(mesh, piece, axis, origin)
-        walls.append(Wall(axis, origin, radius, (lo, hi), _coverage_deg(mesh, [piece], axis, origin), piece))
+        walls.append(Wall(axis, origin, radius, (lo, hi), _coverage_deg(mesh, piece, axis, origin), piece))
     return walls
 
 
@@ -648,10 +648,11 @@ def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, fl
     return float(axial.min()), float(axial.max())
 
 
-def _coverage_deg(mesh: Mesh, pieces: list[np.ndarray], axis, origin) -> float:
-    """Arc of the axis that the facets of `pieces` surround together, degrees: the union of each
-    facet's angular interval about the axis."""
-    facets = np.concatenate(pieces)
+def _coverage_deg(mesh: Mesh, facets: np.ndarray, axis, origin) -> float:
+    """Arc of the axis that the wall of `facets` surrounds, degrees, as a cross-section sees it: at
+    each of COVERAGE_LEVELS heights across the wall, the union of the angular intervals of the
+    facets that reach that height; the widest of them (a bore cut open over part of its length is
+    closed where it is whole)."""
     u, v = _perpendicular(axis)
     corners = mesh.vertices[mesh.faces[facets]] - origin  # (k, 3, 3)
     angle = np.arctan2(corners @ v, corners @ u)  # (k, 3)
@@ -659,7 +660,19 @@ def _coverage_deg(mesh: Mesh, pieces: list[np.ndarray], axis, origin) -> float:
     rel = np.angle(np.exp(1j * (angle - middle[:, None])))
     start = np.mod(middle + rel.min(axis=1), 2 * np.pi)
     length = rel.max(axis=1) - rel.min(axis=1)
-    return float(np.degrees(_union_length(start, length)))
+    axial = corners @ axis
+    low, high = axial.min(axis=1), axial.max(axis=1)
+    levels = low.min() + (high.max() - low.min()) * (np.arange(COVERAGE_LEVELS) + 0.5) / COVERAGE_LEVELS
+    best = 0.0
+    for z in levels:
+        reach = (low <= z) & (high >= z)
+        if reach.any():
+            best = max(best, _union_length(start[reach], length[reach]))
+    return float(np.degrees(best))
+
+
+#: heights at which a wall's coverage is measured
+COVERAGE_LEVELS = 9
 
 
 def _union_length(start: np.ndarray, length: np.ndarray) -> float:
@@ -771,7 +784,7 @@ def _merge_pieces(mesh: Mesh, surface: _Surface, walls: list[Wall], params: Hole
         axis, origin, radius = _fit_cylinder(mesh.vertices[np.unique(mesh.faces[facets])], base.axis, base.origin,
                                              base.radius) or (base.axis, base.origin, base.radius)
         span = _axial_span(mesh, facets, axis, origin)
-        merged.append(Wall(axis, origin, radius, span, _coverage_deg(mesh, [facets], axis, origin), facets))
+        merged.append(Wall(axis, origin, radius, span, _coverage_deg(mesh, facets, axis, origin), facets))
     return merged
 
 
