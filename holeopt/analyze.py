@@ -13,7 +13,7 @@ import numpy as np
 
 from holeopt import layers as layer_table
 from holeopt.features import FeatureLines, extract_feature_lines
-from holeopt.holes import Hole, detect_holes
+from holeopt.holes import Hole, HoleSearch, find_holes
 from holeopt.mesh import Mesh
 from holeopt.errors import UserError
 from holeopt.orientation import CERTIFY_RTOL, Alternative, Orientation, facet_coefficients, optimize_orientation, per_group_ve
@@ -60,6 +60,7 @@ class Analysis:
     optimum: the paper's WVE optimum over every direction (the search's result, with its
     certificate); orientation is the one chosen, which is the optimum under policy "holes-only".
     placement: the printable placements and the choice between them (policy "printable"), or None.
+    hole_search: what hole detection found, the circular walls it did not count as holes included.
     """
 
     mesh: Mesh
@@ -77,12 +78,14 @@ class Analysis:
     options: AnalyzeOptions
     optimum: Orientation | None = None
     placement: PlacementChoice | None = None
+    hole_search: HoleSearch | None = None
 
 
 def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
     """Run the whole holeopt method on `mesh`."""
     features = extract_feature_lines(mesh)
-    holes = detect_holes(mesh)
+    search = find_holes(mesh)
+    holes = search.holes
     requirements = load_requirements(options.requirements) if options.requirements else None
     weights = assign_weights(holes, requirements)
     holes = [replace(h, name=weights.names.get(h.id)) for h in holes]
@@ -107,7 +110,7 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
         placement = choose_placement(candidates, has_holes=bool(groups), params=options.placement)
         orientation = placed_orientation(optimum, placement)
     return Analysis(mesh, features, holes, weights, orientation, *_oriented_stage(mesh, holes, orientation, options), options,
-                    optimum, placement)
+                    optimum, placement, search)
 
 
 POLICIES = ("printable", "holes-only")
@@ -212,6 +215,11 @@ def to_json(analysis: Analysis) -> dict:
             }
             for h, ve, ve0 in zip(analysis.holes, analysis.hole_ve, analysis.hole_ve_original)
         ],
+        "not_holes": [
+            {"axis": _r(w.axis), "diameter": _r(w.diameter, 4), "depth": _r(w.depth, 4), "center": _r(w.center, 4),
+             "coverage_deg": _r(w.coverage_deg, 1)}
+            for w in (analysis.hole_search.unclassified if analysis.hole_search else [])
+        ],
         "weights": {"method": analysis.weights.method, "consistency_ratio": _r(analysis.weights.consistency_ratio)},
         "orientation": {
             "search": o.search,
@@ -299,6 +307,9 @@ def format_report(analysis: Analysis) -> str:
     lines.append(f"\nHoles: {len(analysis.holes)} (weights: {doc['weights']['method']}"
                  + (f", CR {doc['weights']['consistency_ratio']:.4f}" if doc["weights"]["consistency_ratio"] is not None else "")
                  + ")")
+    note = analysis.hole_search.unclassified_summary() if analysis.hole_search else None
+    if note:
+        lines.append(f"  {note}")
     if analysis.holes:
         lines.append(f"  {'id':>4} {'name':<12} {'axis':<26} {'Ø mm':>7} {'depth':>7} {'facets':>6} {'weight':>7} {'VE mm³':>9}")
         for h in doc["holes"]:

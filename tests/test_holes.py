@@ -11,7 +11,7 @@ pytest.importorskip("manifold3d")
 
 from holeopt.holes import detect_holes
 from holeopt.mesh import load_stl, mesh_from_triangles
-from tests.conftest import model_params
+from tests.conftest import MODELS, model_params
 from tests.fixtures.parts import all_parts, truth_facets
 
 PARTS = all_parts()
@@ -131,3 +131,62 @@ def test_real_parts_have_sane_holes(path):
         assert 0 < h.depth <= np.linalg.norm(hi - lo)
         assert np.isclose(np.linalg.norm(h.axis), 1.0)
         assert len(np.unique(h.facets)) == len(h.facets) >= 3
+
+
+# --------------------------------------------------------------------------------------------
+# real parts, against an independent cross-section reference (tests/reference/section_holes.py)
+#
+# What the reference cannot see, so what these figures cannot vouch for: holes on axes other than
+# X, Y, Z and the few extra directions it finds from the mesh alone (tilted holes tessellated in
+# bands); walls shallower than about two section spacings (0.2 mm); drafted walls; arcs under
+# 270°; polygons coarser than an octagon; walls whose vertices are off the cylinder. A detected hole
+# off every direction the reference cut is "unverified", neither true nor false.
+
+
+@pytest.fixture(scope="module")
+def real_part_matches():
+    from tests.conftest import shared_models
+    from tests.reference.evaluate import match
+    from tests.reference.section_holes import scan
+
+    paths = shared_models() + sorted(p for p in (MODELS / "voron").glob("*") if p.suffix.lower() == ".stl")
+    if not paths:
+        pytest.skip(f"{MODELS} not found: ../shared is absent")
+    return [match(detect_holes(load_stl(p)), scan(p), part=p.stem, min_depth=1.2) for p in paths]
+
+
+def test_real_parts_recall_and_precision(real_part_matches):
+    """Issue 11's targets on the shared Prusa and Voron parts: recall ≥ 0.97 of the holes at least
+    1.2 mm deep, precision ≥ 0.99, diameter within 1 % or 0.05 mm, axis within 0.5°."""
+    from tests.reference.evaluate import describe_bore, describe_hole, errors
+
+    counted = sum(len(m.counted) for m in real_part_matches)
+    found = sum(len(m.found) for m in real_part_matches)
+    true = sum(len(m.true) for m in real_part_matches)
+    false = [describe_hole(h, m.part) for m in real_part_matches for h in m.false]
+    missed = [describe_bore(b, m.part) for m in real_part_matches for b in m.missed]
+    assert counted > 150
+    assert found / counted >= 0.97, "missed:\n" + "\n".join(missed)
+    assert true / (true + len(false)) >= 0.99, "false:\n" + "\n".join(false)
+    for m in real_part_matches:
+        diameter_errors, axis_errors = errors(m)
+        for pair, d, a in zip(m.pairs, diameter_errors, axis_errors):
+            assert abs(d) <= max(0.01 * pair.reference.diameter, 0.05), f"{m.part}: {describe_hole(pair.detected)} Ø off by {d:.3f}"
+            assert a <= 0.5, f"{m.part}: {describe_hole(pair.detected)} axis off by {a:.2f}°"
+
+
+def test_shallow_rings_are_steps_of_their_holes_not_holes(real_part_matches):
+    """Every detected hole at least 1.2 mm deep (a principal wall) or a step of one: a 0.15–0.6 mm ring
+    of an insert hole never stands alone beside the hole it belongs to."""
+    for m in real_part_matches:
+        holes = list(m.true) + list(m.false) + list(m.unverified)
+        for a in holes:
+            if a.depth >= 1.2:
+                continue
+            for b in holes:
+                if b is a:
+                    continue
+                offset = b.center - a.center
+                coaxial = abs(a.axis @ b.axis) > np.cos(np.radians(1.0)) and np.linalg.norm(offset - (offset @ a.axis) * a.axis) < 0.05
+                gap = abs(offset @ a.axis) - (a.depth + b.depth) / 2
+                assert not (coaxial and gap < 0.5), f"{m.part}: a {a.depth:.2f} mm ring Ø{a.diameter:.2f} beside Ø{b.diameter:.2f}"
