@@ -291,6 +291,7 @@ def _step_doc(weights, hole: Hole, k: int, step) -> dict:
         "depth": _r(step.depth, 4),
         "center": _r(step.center, 4),
         "coverage_deg": _r(step.coverage_deg, 1),
+        "half_angle_deg": _r(step.half_angle_deg, 2),
         "facets": [int(f) for f in step.facets],
         "name": weights.wall_names.get(hole.id, {}).get(k),
         "weight": _r(weights.wall_omega[hole.id][k]) if k in weights.wall_omega.get(hole.id, {}) else None,

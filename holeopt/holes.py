@@ -48,6 +48,8 @@ class HoleStep:
         center: (3,) point on the axis at mid-depth, mm.
         coverage_deg: arc of the axis the wall surrounds, degrees (360 for a closed wall).
         facets: (k,) int64 indices into the STL facet order.
+        half_angle_deg: 0 for a cylindrical step; a countersink's or chamfer's half angle (its
+            diameter is then the wide end's).
     """
 
     axis: np.ndarray
@@ -56,6 +58,7 @@ class HoleStep:
     center: np.ndarray
     coverage_deg: float
     facets: np.ndarray
+    half_angle_deg: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,8 +142,9 @@ class HoleParams:
 
 @dataclass(frozen=True, eq=False)
 class Wall:
-    """One cylindrical wall: axis (3,) unit, origin (3,) on the axis, radius mm, span (lo, hi) mm along
-    the axis from origin, coverage_deg, facets (k,) int64."""
+    """One wall of revolution: axis (3,) unit, origin (3,) on the axis, radius mm (a cone's wide end),
+    span (lo, hi) mm along the axis from origin, coverage_deg, facets (k,) int64, half_angle_deg (0 for
+    a cylinder, a countersink's or chamfer's half angle)."""
 
     axis: np.ndarray
     origin: np.ndarray
@@ -148,6 +152,7 @@ class Wall:
     span: tuple[float, float]
     coverage_deg: float
     facets: np.ndarray
+    half_angle_deg: float = 0.0
 
     @property
     def center(self) -> np.ndarray:
@@ -200,6 +205,11 @@ def find_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> HoleSearch:
     narrow = [w for w in walls if params.report_coverage_deg <= w.coverage_deg < params.min_coverage_deg]
     grouped = _group_steps(surface, holes, params)
     grouped.sort(key=lambda group: int(min(w.facets.min() for w in group)))
+    for group in grouped:
+        cones = _cone_steps(mesh, smooth, group, claimed, params)
+        for cone in cones:
+            claimed[cone.facets] = True
+        group.extend(cones)
     return HoleSearch([_hole(i + 1, group) for i, group in enumerate(grouped)], narrow)
 
 
@@ -810,9 +820,65 @@ def _group_steps(surface: _Surface, walls: list[Wall], params: HoleParams) -> li
     return groups
 
 
+def _cone_steps(mesh: Mesh, smooth: _Smooth, group: list[Wall], claimed: np.ndarray, params: HoleParams) -> list[Wall]:
+    """Countersinks and chamfer rings at the ends of a hole's walls: smoothly joined facets touching a
+    wall's end ring, facing the axis at a slant (CONE_TILT_DEG), whose vertices' distance from the
+    axis grows linearly along it (a cone, within the tolerance) and surround it by a hole's arc.
+    Each is a Wall whose radius is the cone's wide end and `half_angle_deg` its half angle."""
+    principal = group[0]
+    axis, origin = principal.axis, principal.origin
+    rel = mesh.vertices - origin
+    along = rel @ axis
+    rho = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+    n_along = mesh.normals @ axis
+    lo_tilt, hi_tilt = (np.sin(np.radians(d)) for d in CONE_TILT_DEG)
+    towards = np.einsum("ij,ij->i", mesh.normals, -(rel[mesh.faces].mean(axis=1) - (along[mesh.faces].mean(axis=1))[:, None] * axis))
+    slanted = mesh.valid & ~claimed & (np.abs(n_along) >= lo_tilt) & (np.abs(n_along) <= hi_tilt) & (towards > 0)
+    if not slanted.any():
+        return []
+    rings = []
+    for wall in group:
+        verts = np.unique(mesh.faces[wall.facets])
+        height = along[verts] - float((wall.origin - origin) @ axis)
+        near_end = np.minimum(np.abs(height - wall.span[0]), np.abs(height - wall.span[1])) <= _tolerance(wall.radius, params) + 1e-6
+        rings.append(verts[near_end])
+    ring = np.concatenate(rings)
+    cones = []
+    for patch in _wide_patches(mesh, slanted, smooth.pairs, axis, params):
+        if np.isin(mesh.faces[patch], ring).any():
+            cone = _fit_cone(mesh, patch, axis, origin, along, rho, params)
+            if cone is not None:
+                cones.append(cone)
+    return cones
+
+
+#: a countersink's or chamfer's facets slant from the axis by this much (sine of the tilt), degrees
+CONE_TILT_DEG = (10.0, 80.0)
+
+
+def _fit_cone(mesh: Mesh, facets: np.ndarray, axis, origin, along, rho, params: HoleParams) -> Wall | None:
+    """The cone step (a Wall) through the vertices of `facets`: ρ = a + b·z by least squares, every
+    vertex within the tolerance of it and the facets surrounding the axis by min_coverage_deg;
+    None otherwise."""
+    verts = np.unique(mesh.faces[facets])
+    z, r = along[verts], rho[verts]
+    if np.ptp(z) <= 1e-6:
+        return None
+    design = np.column_stack([np.ones_like(z), z])
+    (a, b), *_ = np.linalg.lstsq(design, r, rcond=None)
+    if np.abs(r - (a + b * z)).max() > _tolerance(float(r.max()), params):
+        return None
+    coverage = _coverage_deg(mesh, facets, axis, origin)
+    if coverage < params.min_coverage_deg:
+        return None
+    lo, hi = float(z.min()), float(z.max())
+    return Wall(axis, origin, float(r.max()), (lo, hi), coverage, np.sort(facets), float(np.degrees(np.arctan(abs(b)))))
+
+
 def _hole(number: int, group: list[Wall]) -> Hole:
     principal, *others = group
-    steps = tuple(HoleStep(principal.axis, w.diameter, w.depth, w.center, w.coverage_deg, w.facets) for w in others)
+    steps = tuple(HoleStep(principal.axis, w.diameter, w.depth, w.center, w.coverage_deg, w.facets, w.half_angle_deg)
+                  for w in others)
     facets = np.unique(np.concatenate([w.facets for w in group]))
     return Hole(number, None, principal.axis, principal.center, principal.diameter, principal.depth, facets,
                 principal.coverage_deg, steps)

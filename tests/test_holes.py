@@ -30,12 +30,13 @@ class Wall:
 
 
 def walls(holes) -> list[Wall]:
-    """Every wall of every detected hole: the principal (the hole's facets less its steps') and the steps."""
+    """Every cylindrical wall of every detected hole: the principal (the hole's facets less its
+    steps') and the cylindrical steps (cones — countersinks, chamfers — are checked apart)."""
     out = []
     for h in holes:
         step_facets = np.concatenate([s.facets for s in h.steps]) if h.steps else np.zeros(0, dtype=np.int64)
         out.append(Wall(h, h.axis, h.center, h.diameter, h.depth, np.setdiff1d(h.facets, step_facets)))
-        out.extend(Wall(h, h.axis, s.center, s.diameter, s.depth, s.facets) for s in h.steps)
+        out.extend(Wall(h, h.axis, s.center, s.diameter, s.depth, s.facets) for s in h.steps if s.half_angle_deg == 0)
     return out
 
 
@@ -94,6 +95,25 @@ def _touch(a, b) -> bool:
     """Do the true walls a and b (on one axis line) meet end to end, within 1 mm?"""
     ta, tb = a.center @ a.axis, b.center @ a.axis
     return abs(ta - tb) <= (a.depth + b.depth) / 2 + 1.0
+
+
+def test_chamfers_are_cone_steps_of_their_holes():
+    """plate_chamfered_holes: each through hole has a 45° chamfer on both faces (see its builder):
+    two cone steps per hole, 45° half angle, the wide end 2 × the chamfer larger, surrounding the
+    axis; and their facets are the hole's (they weigh as the hole)."""
+    part = PARTS["plate_chamfered_holes"]()
+    holes = detect_holes(mesh_from_triangles(part.triangles))
+    assert len(holes) == len(part.holes)
+    for h in holes:
+        cones = [s for s in h.steps if s.half_angle_deg > 0]
+        assert len(cones) == 2
+        for c in cones:
+            assert c.half_angle_deg == pytest.approx(45.0, abs=0.5)
+            assert c.diameter == pytest.approx(h.diameter + 2.0, abs=0.05)
+            assert c.depth == pytest.approx(1.0, abs=0.02) and c.coverage_deg > 355
+            assert set(c.facets.tolist()) <= set(h.facets.tolist())
+        tops = sorted(float((c.center - h.center) @ h.axis) for c in cones)
+        assert tops == pytest.approx([-3.5, 3.5], abs=0.05)  # one at each face of the 8 mm plate
 
 
 def test_convex_cylinders_are_not_holes():
