@@ -627,6 +627,8 @@ def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: i
     None when the fit does not hold (too few points, diverged)."""
     if len(points) < 5:
         return None
+    if len(points) > FIT_POINTS:  # evenly spread, deterministic: plenty for five parameters
+        points = points[np.linspace(0, len(points) - 1, FIT_POINTS).astype(np.int64)]
     axis = _unit(axis)
     origin = np.asarray(origin, dtype=np.float64)
     radius = float(radius)
@@ -648,9 +650,13 @@ def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: i
         radius += step[4]
         if not np.isfinite(radius) or radius <= 0:
             return None
-        if np.abs(step).max() < 1e-10:
+        if np.abs(step).max() < 1e-10 * (1.0 + radius):
             break
     return _sign_normalise(axis[None, :])[0], origin, float(radius)
+
+
+#: a cylinder is fitted to at most this many of a wall's vertices
+FIT_POINTS = 4000
 
 
 def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, float]:
@@ -830,10 +836,19 @@ def _cone_steps(mesh: Mesh, smooth: _Smooth, group: list[Wall], claimed: np.ndar
     rel = mesh.vertices - origin
     along = rel @ axis
     rho = np.linalg.norm(rel - along[:, None] * axis, axis=1)
-    n_along = mesh.normals @ axis
+    # a countersink is no wider than CONE_REACH × its hole, and ends within that of the hole's walls
+    reach = CONE_REACH * max(w.radius for w in group)
+    lo = min(float((w.origin - origin) @ axis) + w.span[0] for w in group) - reach
+    hi = max(float((w.origin - origin) @ axis) + w.span[1] for w in group) + reach
+    near = (rho <= reach)[mesh.faces].all(axis=1) & ((along >= lo) & (along <= hi))[mesh.faces].all(axis=1)
+    near &= mesh.valid & ~claimed
+    idx = np.flatnonzero(near)
+    n_along = mesh.normals[idx] @ axis
+    centre = rel[mesh.faces[idx]].mean(axis=1)
+    towards = -np.einsum("ij,ij->i", mesh.normals[idx], centre - (centre @ axis)[:, None] * axis)
     lo_tilt, hi_tilt = (np.sin(np.radians(d)) for d in CONE_TILT_DEG)
-    towards = np.einsum("ij,ij->i", mesh.normals, -(rel[mesh.faces].mean(axis=1) - (along[mesh.faces].mean(axis=1))[:, None] * axis))
-    slanted = mesh.valid & ~claimed & (np.abs(n_along) >= lo_tilt) & (np.abs(n_along) <= hi_tilt) & (towards > 0)
+    slanted = np.zeros(len(mesh.faces), dtype=bool)
+    slanted[idx[(np.abs(n_along) >= lo_tilt) & (np.abs(n_along) <= hi_tilt) & (towards > 0)]] = True
     if not slanted.any():
         return []
     rings = []
@@ -852,8 +867,10 @@ def _cone_steps(mesh: Mesh, smooth: _Smooth, group: list[Wall], claimed: np.ndar
     return cones
 
 
-#: a countersink's or chamfer's facets slant from the axis by this much (sine of the tilt), degrees
+#: a countersink's or chamfer's facets slant from the axis by this much, degrees
 CONE_TILT_DEG = (10.0, 80.0)
+#: a countersink or chamfer lies within this many radii of its hole's axis
+CONE_REACH = 3.0
 
 
 def _fit_cone(mesh: Mesh, facets: np.ndarray, axis, origin, along, rho, params: HoleParams) -> Wall | None:
