@@ -135,7 +135,7 @@ class HoleParams:
     facing_deg: float = 30.0
     min_coverage_deg: float = 270.0
     report_coverage_deg: float = 180.0
-    min_votes: int = 3
+    min_votes: int = 6
     min_radius: float = 0.25
     step_gap: float = 1.0
 
@@ -280,28 +280,34 @@ MAX_AXES = 16
 
 def axis_votes(mesh: Mesh, params: HoleParams) -> tuple[np.ndarray, np.ndarray]:
     """((M, 3) sign-normalised axis directions, (M,) weights, (M, 3) the voters' first normals):
-    n1 × n2 of facets sharing an edge and of smooth vertices joined by one, where the normals turn
-    by an angle a cylinder wall takes and enough to be well conditioned (weight: sine of the turn)."""
+    n1 × n2 of facets sharing an edge that runs along it, and of smooth vertices joined by an edge,
+    where the normals turn by an angle a cylinder wall takes and enough to be well conditioned
+    (weight: sine of the turn)."""
     f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
     shared = (mesh.edge_face_count == 2) & (f1 >= 0)
     shared[shared] &= mesh.valid[f0[shared]] & mesh.valid[f1[shared]]
     e = np.flatnonzero(shared)
     vertex_normal, smooth = _vertex_normals(mesh, params)
     ends = mesh.edges[e]
+    shared_edge = _unit_rows(mesh.vertices[ends[:, 1]] - mesh.vertices[ends[:, 0]])
     ends = ends[smooth[ends[:, 0]] & smooth[ends[:, 1]]]
-    pairs = ((mesh.normals[f0[e]], mesh.normals[f1[e]]), (vertex_normal[ends[:, 0]], vertex_normal[ends[:, 1]]))
+    pairs = ((mesh.normals[f0[e]], mesh.normals[f1[e]], shared_edge), (vertex_normal[ends[:, 0]], vertex_normal[ends[:, 1]], None))
     axes, weights, voters = [], [], []
-    for n1, n2 in pairs:
+    for n1, n2, edge in pairs:
         axis = np.cross(n1, n2)
         sine = np.linalg.norm(axis, axis=1)
         ok = (sine >= np.sin(np.radians(VOTE_MIN_TURN_DEG))) & (sine <= np.sin(np.radians(params.max_turn_deg)))
         ok &= np.einsum("ij,ij->i", n1, n2) > 0
+        if edge is not None:  # facets of a wall meet along its axis; banded facets meet on slants
+            ok &= np.abs(np.einsum("ij,ij->i", edge, axis)) >= np.cos(np.radians(VOTE_EDGE_DEG)) * sine
         axes.append(_sign_normalise(axis[ok] / sine[ok, None]))
         weights.append(sine[ok])
         voters.append(n1[ok])
     return np.concatenate(axes), np.concatenate(weights), np.concatenate(voters)
 
 
+#: facets vote only where the edge they share runs within this of their n1 × n2, degrees
+VOTE_EDGE_DEG = 10.0
 #: neighbouring normals turning by less than this give too uncertain an axis to vote (CAD vertex
 #: jitter tilts facets by ~0.05°, which a 2° turn turns into ~1.5° of axis)
 VOTE_MIN_TURN_DEG = 2.0
@@ -498,14 +504,15 @@ CIRCLE_TRIM_FRACTIONS = (0.1, 0.03)
 
 
 def _chord_midpoints(corners: np.ndarray, axis: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """(M, 3) midpoints, seen along `axis` (M, 3), of facets (M, 3, 3) with `normal` (M, 3): the middle
-    of each facet's extent along its chord direction axis × normal. A wall facet seen along the axis
-    is a chord of the circle, and the line from its midpoint along the normal passes the centre
-    (the triangle's centroid, a third of the way along the chord, does not)."""
+    """(M, 3) chord midpoints of facets (M, 3, 3) with `normal` (M, 3) seen along `axis` (M, 3): the
+    middle of the two corners farthest apart along the chord direction axis × normal. Seen along the
+    axis, a wall facet spans a chord of the circle between those corners (a banded or twisted facet's
+    third corner lies between them), and the line from the chord's midpoint along the normal passes
+    the centre (the triangle's centroid, a third of the way along the chord, does not)."""
     chord = _unit_rows(np.cross(axis, normal))
     along = np.einsum("ijk,ik->ij", corners, chord)
-    middle = 0.5 * (along.min(axis=1) + along.max(axis=1))
-    return corners[:, 0] + (middle - along[:, 0])[:, None] * chord
+    rows = np.arange(len(corners))
+    return 0.5 * (corners[rows, along.argmin(axis=1)] + corners[rows, along.argmax(axis=1)])
 
 
 # ----------------------------------------------------------------------------------------- walls
@@ -541,16 +548,22 @@ def _verify(mesh: Mesh, seeds: np.ndarray, start, claimed: np.ndarray, params: H
 
 def _straight_if_mostly(mesh: Mesh, facets: np.ndarray, axis: np.ndarray, params: HoleParams) -> np.ndarray:
     """`facets` of a wall, less the tilted ones when the straight ones (parallel to the axis) alone
-    go around it: the tilted ones are then the first rows of a fillet or chamfer within the band.
-    Banded walls, whose facets tilt alternately, keep them all."""
+    go around it as far: the tilted ones are then the first rows of a fillet or chamfer within the
+    band. Banded and twisted walls, whose tilted facets close the gaps, keep them all."""
     straight = np.abs(mesh.normals[facets] @ axis) <= np.sin(np.radians(STRAIGHT_DEG))
-    if straight.all() or _arc_of_normals(mesh, facets[straight], axis) < VOTE_SPREAD * params.report_coverage_deg:
+    if straight.all() or straight.sum() < 3:
         return facets
+    origin = mesh.centroids[facets].mean(axis=0)  # near enough the axis to tell the arcs apart
+    alone = _coverage_deg(mesh, facets[straight], axis, origin)
+    if alone < _coverage_deg(mesh, facets, axis, origin) - STRAIGHT_GAP_DEG:
+        return facets  # the tilted facets close gaps: they are wall (banded, twisted)
     return facets[straight]
 
 
 #: wall facets tilted by at most this are straight (CAD vertex jitter tilts short facets by ~1°)
 STRAIGHT_DEG = 1.5
+#: the straight facets alone are the wall when they leave at most this much more arc open, degrees
+STRAIGHT_GAP_DEG = 2.0
 #: half-widths of the bands (fractions of the radius) in which a rough start collects its wall
 ROUGH_BANDS = (0.03,)
 #: robust fitting: drop vertices farther from the fit than these fractions of the radius, then than
