@@ -118,8 +118,9 @@ class HoleParams:
     max_tilt_deg: a wall facet's normal is perpendicular to the axis within this (banded walls tilt
         their facets by up to about 30° on coarse, finely banded holes).
     facing_deg: a wall facet's normal, seen along the axis, points at the axis within this.
-    min_coverage_deg: a wall surrounding its axis by at least this arc is a hole (270° less a
-        facet's share for faceting); report_coverage_deg: narrower walls down to this are reported.
+    min_coverage_deg: a wall surrounding its axis by at least this arc is a hole (270°, a
+        teardrop's circular part, less rounding); report_coverage_deg: narrower walls down to this
+        are reported.
     min_votes: votes an axis direction needs (with its neighbouring bins) to be looked along.
     min_radius: mm; holes smaller than this are not looked for.
     step_gap: mm; coaxial walls whose ends are at most max(step_gap, their smaller radius) apart
@@ -133,7 +134,7 @@ class HoleParams:
     vertex_smooth_deg: float = 30.0
     max_tilt_deg: float = 40.0
     facing_deg: float = 30.0
-    min_coverage_deg: float = 270.0
+    min_coverage_deg: float = 269.5
     report_coverage_deg: float = 180.0
     min_votes: int = 6
     min_radius: float = 0.25
@@ -184,8 +185,8 @@ class HoleSearch:
         arc = f"{arcs[0]:.0f}°" if n == 1 else f"{arcs[0]:.0f}–{arcs[-1]:.0f}°"
         walls = "wall" if n == 1 else "walls"
         return (
-            f"{n} circular {walls} covering {arc} of their axis (under {params.min_coverage_deg + 5:.0f}°: "
-            f"slot ends, fillets or open pockets) not counted as holes"
+            f"{n} circular {walls} covering {arc} of their axis (under {round(params.min_coverage_deg):.0f}°: "
+            f"slot ends, half-open pockets) not counted as holes"
         )
 
 

@@ -54,3 +54,37 @@ def test_a_boss_is_no_hole():
     detector reports only the bore."""
     hole = only_hole(tube(0.8, 6.0, 4.0, 64, 3, "banded"))
     assert hole.diameter == pytest.approx(1.6, rel=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# open bores, and curved walls that are not holes
+
+P = pytest.importorskip("tests.fixtures.parts", reason="the CSG parts need manifold3d: pip install -e '.[test]'")
+
+
+@pytest.mark.parametrize("coverage", [340.0, 300.0, 275.0])
+def test_a_bore_cut_open_by_a_slot_is_an_open_hole(coverage):
+    hole = only_hole(P.slotted_block(coverage))
+    assert hole.diameter == pytest.approx(8.0, rel=0.01) and hole.depth == pytest.approx(10.0, abs=0.02)
+    assert hole.coverage_deg == pytest.approx(coverage, abs=3.0) and hole.is_open
+    assert np.linalg.norm(hole.center[:2] - [15.0, 15.0]) < 0.02
+
+
+def test_a_bore_open_by_more_than_a_quarter_is_reported_not_counted():
+    search = find_holes(mesh_from_triangles(P.slotted_block(200.0)))
+    assert search.holes == [] and len(search.unclassified) == 1
+    assert search.unclassified[0].coverage_deg == pytest.approx(200.0, abs=1.0)
+    assert search.unclassified_summary().startswith("1 circular wall covering ")
+
+
+def test_a_teardrop_is_its_circular_part():
+    hole = only_hole(P.teardrop_block())
+    assert abs(hole.axis[1]) == pytest.approx(1.0, abs=1e-6)
+    assert hole.diameter == pytest.approx(8.0, rel=0.01) and hole.depth == pytest.approx(20.0, abs=0.02)
+    assert hole.coverage_deg == pytest.approx(270.0, abs=1.0)
+
+
+def test_slot_ends_and_inside_fillets_are_not_holes():
+    for triangles in (P.obround_slot_block(), P.filleted_corner_block()):
+        search = find_holes(mesh_from_triangles(triangles))
+        assert search.holes == []
