@@ -758,10 +758,21 @@ class _Surface:
         lo, hi = gap
         if hi <= lo:
             return True
-        return not self.hits(wall.origin + wall.axis * lo, wall.origin + wall.axis * hi)
+        p, q = wall.origin + wall.axis * lo, wall.origin + wall.axis * hi
+        return not self.hits(p, q) and not self.inside(0.5 * (p + q))
+
+    def inside(self, point: np.ndarray) -> bool:
+        """Is `point` (3,) inside the solid? (The parity of a ray's crossings, on a skew direction.)"""
+        far = point + SKEW_RAY * 2.0 * float(np.linalg.norm(self.hi.max(axis=0) - self.lo.min(axis=0)) + 1.0)
+        return self.crossings(point, far) % 2 == 1
 
     def hits(self, p: np.ndarray, q: np.ndarray) -> bool:
-        """Does the segment p–q (3,) cross a facet (Möller–Trumbore on the facets whose box it meets)?"""
+        """Does the segment p–q (3,) cross a facet inside its ends?"""
+        return self.crossings(p, q) > 0
+
+    def crossings(self, p: np.ndarray, q: np.ndarray) -> int:
+        """How many facets the segment p–q (3,) crosses inside its ends (Möller–Trumbore on the facets
+        whose box it meets)."""
         near = np.flatnonzero(np.all(self.lo <= np.maximum(p, q), axis=1) & np.all(self.hi >= np.minimum(p, q), axis=1))
         tri = self.triangles[near]
         d = q - p
@@ -775,7 +786,12 @@ class _Surface:
         qv = np.cross(s, e1)
         bv = (qv @ d) * inv
         t = np.einsum("ij,ij->i", qv, e2) * inv
-        return bool(np.any(ok & (bu >= 0) & (bv >= 0) & (bu + bv <= 1) & (t > 1e-9) & (t < 1 - 1e-9)))
+        return int(np.count_nonzero(ok & (bu >= 0) & (bv >= 0) & (bu + bv <= 1) & (t > 1e-9) & (t < 1 - 1e-9)))
+
+
+#: the direction of the rays that tell inside from outside: skew to every axis and facet edge of
+#: printed parts, so a ray meets no edge or vertex but by chance
+SKEW_RAY = np.array([0.5773502691896258, 0.5773502691896258, 0.5773502691896258]) + np.array([1e-3, -2e-3, 3e-4])
 
 
 def _union_find_groups(n: int, pairs: list[tuple[int, int]]) -> list[list[int]]:
@@ -800,8 +816,7 @@ def _merge_pieces(mesh: Mesh, surface: _Surface, walls: list[Wall], params: Hole
             gap = _gap(a, b)
             if gap[1] <= gap[0]:  # side by side: a wall cut lengthwise
                 pairs.append((i, j))
-            elif (min(a.coverage_deg, b.coverage_deg) >= params.report_coverage_deg
-                  and gap[1] - gap[0] <= max(4.0 * a.radius, params.step_gap) and surface.open_between(a, gap)):
+            elif min(a.coverage_deg, b.coverage_deg) >= params.report_coverage_deg and surface.open_between(a, gap):
                 pairs.append((i, j))  # one after the other along the axis, open space between
     merged = []
     for group in _union_find_groups(len(walls), pairs):

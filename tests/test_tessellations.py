@@ -88,3 +88,27 @@ def test_slot_ends_and_inside_fillets_are_not_holes():
     for triangles in (P.obround_slot_block(), P.filleted_corner_block()):
         search = find_holes(mesh_from_triangles(triangles))
         assert search.holes == []
+
+
+def test_a_bore_split_by_a_groove_is_one_hole_of_its_full_depth():
+    """A Ø6 bore through a 20 mm block with a Ø9 × 2 mm groove in its middle: the two pieces of the
+    bore are one wall 20 mm deep (open space between them along the axis), the groove its step."""
+    block = P.box((0, 0, 0), (20, 20, 20))
+    bore = P.cylinder((10, 10, -1), P.TO_Z, 3.0, 22.0, 64)
+    groove = P.cylinder((10, 10, 9), P.TO_Z, 4.5, 2.0, 64)
+    hole = only_hole(P.to_triangles(P.subtract(block, [bore, groove])))
+    assert hole.diameter == pytest.approx(6.0, rel=0.01) and hole.depth == pytest.approx(20.0, abs=0.02)
+    assert [(round(s.diameter, 2), round(s.depth, 2)) for s in hole.steps] == [(9.0, 2.0)]
+
+
+def test_two_bores_on_one_axis_with_material_between_are_two_holes():
+    """Ø4 holes through the two 4 mm walls of a U, on one axis: the axis crosses the U's inside and
+    the material of the walls; each wall's bore is a hole of its own."""
+    u = P.union([P.box((0, 0, 0), (4, 20, 20)), P.box((16, 0, 0), (20, 20, 20)), P.box((0, 0, 0), (20, 20, 4))])
+    bolt = P.cylinder((-1, 10, 12), P.TO_X, 2.0, 22.0, 48)
+    holes = find_holes(mesh_from_triangles(P.to_triangles(P.subtract(u, [bolt])))).holes
+    assert len(holes) == 1  # open space between the walls: one bolt hole through both, 20 mm deep
+    assert holes[0].depth == pytest.approx(20.0, abs=0.02)
+    closed = P.union([u, P.box((4, 0, 0), (16, 20, 20))])  # fill the U: the axis runs through material
+    solid = P.subtract(P.union([closed]), [P.cylinder((-1, 10, 12), P.TO_X, 2.0, 5.0, 48), P.cylinder((16, 10, 12), P.TO_X, 2.0, 5.0, 48)])
+    assert len(find_holes(mesh_from_triangles(P.to_triangles(solid))).holes) == 2
