@@ -39,6 +39,17 @@ Searches
   (their vertices coincide and are evaluated once). Below 1e-9 rad a cell is not split: its bound
   goes into error_bound.
 
+  Tiny cells, many circles. Real meshes meet at one point hundreds of great circles that are not
+  quite concurrent (the vertical walls of a curved part all pass within float32 noise of ±Z), so
+  their O(K²) vertices are all distinct and enumerating them costs O(K³). A cell of radius
+  r ≤ 1e-6 crossed by more than 96 great circles and no 1° circle is instead solved as the convex
+  problem it is in the tangent plane at its centre c: with u = (c + x)/|c + x|, H(x) = f(c + x) is
+  convex and piecewise linear in x and the cell is a quadrilateral, so a walk from vertex to
+  vertex along the lines (each step to the minimum along one ray, O(K log K)) ends at the minimum
+  of H, proven where no ray along a line through it (nor any of 8 directions 45° apart) descends.
+  Since 1 ≤ |c + x| ≤ sec r, the cell's minimum of f lies between H_min·cos r and the value at the
+  walk's point: a factor 1 − cos r ≤ 5e-13, which goes into error_bound.
+
   Normals tree. Each level would reclassify every active term of every cell; with 10⁵ distinct
   normals (curved surfaces, float32 noise) that dominates. So the merged normals are sorted by the
   Morton code of their own cube-map position into a compressed quadtree (built lazily, only where
@@ -151,6 +162,10 @@ _PAIR_BLOCK = 200_000  # circle pairs per block when enumerating vertices
 _LEAF_EVALUATIONS = 5_000_000  # (candidate, term) evaluations allowed in one cell before splitting it
 _TINY_RADIUS = 1e-6
 _MIN_RADIUS = 1e-9  # cells are not split below this radius, rad (their bound goes into error_bound)
+_PLANAR_RADIUS = 1e-6  # cells this small crossed only by great circles are solved in the tangent plane
+_PLANAR_STEPS = 400  # steps of that walk before the cell is enumerated or split instead
+_PLANAR_TIGHT = 1e-15  # lines this close to the walk's point (rad) count as through it
+_COMPASS = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
 _ALT_MIN_RADIUS = math.radians(0.25)  # cells that can only hold alternatives are not split below
 _WORK_BUDGET = 5_000_000  # work units before giving up certification (~ 2 s on a 2-core machine):
 _LEAF_WORK_DIVISOR = 64  # a (cell, node) classification is 1 unit, 64 (vertex, term) products are 1
@@ -860,6 +875,94 @@ def _leaf_candidates(nd, wt, flat, rho_in, face, s0, t0, h, c, r, gfar) -> np.nd
     return pts[_inside_cell(pts, face, s0, t0, h)]
 
 
+def _abs_sums(v: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(R,) Σ_k |v_k·d_r| for plane vectors v (T, 2) and directions d (R, 2), in O((T + R) log T).
+
+    Folded to one half-plane (|v·d| does not see v's sign) and sorted by angle ψ ∈ [0, π), the v_k
+    with v_k·d > 0 are those on one side of ψ = β, β = (angle of d + π/2) mod π, so the sum is
+    |(2·Σ_{ψ_k < β} v_k − Σ_k v_k)·d|."""
+    if len(v) <= 32:
+        return np.abs(d @ v.T).sum(axis=1) if len(v) else np.zeros(len(d))
+    v = np.where(((v[:, 1] < 0.0) | ((v[:, 1] == 0.0) & (v[:, 0] < 0.0)))[:, None], -v, v)
+    psi = np.arctan2(v[:, 1], v[:, 0])
+    order = np.argsort(psi, kind="stable")
+    prefix = np.vstack([np.zeros((1, 2)), np.cumsum(v[order], axis=0)])
+    beta = np.mod(np.arctan2(d[:, 1], d[:, 0]) + 0.5 * np.pi, np.pi)
+    side = 2.0 * prefix[np.searchsorted(psi[order], beta)] - prefix[-1]
+    return np.abs(np.einsum("ij,ij->i", side, d))
+
+
+def _planar_leaf(nd, wt, gfar, c, r, face, s0, t0, h):
+    """Minimum over a tiny cell of h(u) = gfar·u + Σ_k wt_k |nd_k·u| (its terms (N, 3), (N,) all
+    great circles: no 1° circle touches the cell), by a walk in the tangent plane at c.
+
+    With u = (c + x)/|c + x|, x = x1·e1 + x2·e2 ⊥ c: H(x) = h(c + x) is convex and piecewise linear
+    (its kinks are the lines nd_k·(c + x) = 0), the cell is a convex quadrilateral P (great circles
+    are lines), and h(u) = H(x)/|c + x| with 1 ≤ |c + x| ≤ sec r. The walk goes from x = 0 along the
+    ray of steepest descent among: both ways along every line through x (the cell's edges too) and
+    8 fixed directions 45° apart; on each ray to the minimum of H (the breakpoint where the
+    derivative turns ≥ 0, or P's edge). It stops at an x where no such ray descends: H is linear on
+    each sector between consecutive rays, so x is then the minimum of H over P (up to 1e-12 of H's
+    slope per unit length, and lines closer than _PLANAR_TIGHT to x taken as through it, both in the
+    bound). Every u in the cell has h(u) ≥ min_P H·cos r, and u* = (c + x)/|c + x| has h(u*) ≤ H(x):
+    the cell's minimum is found to a factor ≥ cos r ≥ 1 − 5e-13 (r ≤ _PLANAR_RADIUS).
+
+    Returns (u* (3,), a lower bound of h over the cell, steps), or None when the walk does not end
+    within _PLANAR_STEPS steps (the cell is then enumerated or split instead).
+    """
+    helper = np.array([1.0, 0.0, 0.0]) if abs(c[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(c, helper)
+    e1 /= np.linalg.norm(e1)
+    frame = np.stack([e1, np.cross(c, e1)], axis=1)  # (3, 2)
+    a, b = nd @ c, nd @ frame  # H(x) = gfar·c + gam·x + Σ w |a + b·x|
+    bn = np.sqrt(np.einsum("ij,ij->i", b, b))
+    gam = gfar @ frame
+    edges = _edge_normals(face, s0, t0, h) * np.array([1.0, -1.0, 1.0, -1.0])[:, None]  # inside: ≥ 0
+    ea, eb = edges @ c, edges @ frame
+    ebn = np.sqrt(np.einsum("ij,ij->i", eb, eb))
+    tol = 1e-12 * (math.hypot(gam[0], gam[1]) + float(wt @ bn))
+    x = np.zeros(2)
+    for step in range(_PLANAR_STEPS):
+        alpha = a + b @ x
+        tight = np.abs(alpha) <= _PLANAR_TIGHT * bn
+        ev = ea + eb @ x
+        etight = ev <= _PLANAR_TIGHT * ebn
+        ln = np.vstack([b[tight] / bn[tight, None], eb[etight] / ebn[etight, None]])
+        along = np.stack([-ln[:, 1], ln[:, 0]], axis=1)
+        rays = np.vstack([along, -along, _COMPASS])
+        n_line = 2 * len(along)
+        # H'(x; d) = (gam + Σ_{not tight} w sign(α) b)·d + Σ_{tight} w |b·d|
+        deriv = rays @ (gam + (wt * np.where(tight, 0.0, np.sign(alpha))) @ b) + _abs_sums(wt[tight, None] * b[tight], rays)
+        if etight.any():  # rays leaving the cell do not count
+            deriv[np.any(rays @ eb[etight].T < -1e-12 * ebn[etight], axis=1)] = np.inf
+        j = int(np.argmin(deriv[:n_line])) if n_line else 0
+        if not (n_line and deriv[j] < -tol):  # prefer moving along a line (to a vertex)
+            j = int(np.argmin(deriv))
+            if deriv[j] >= -tol:
+                break
+        d = rays[j]
+        beta = b @ d
+        ahead = ~tight & (alpha * beta < 0.0)
+        tau = -alpha[ahead] / beta[ahead]
+        order = np.argsort(tau, kind="stable")
+        slope = deriv[j] + np.cumsum(2.0 * wt[ahead][order] * np.abs(beta[ahead][order]))
+        k = int(np.searchsorted(slope, 0.0, side="left"))
+        t = float(tau[order[k]]) if k < len(order) else math.inf
+        ebd = eb @ d
+        out = (ebd < 0.0) & ~etight  # the rays kept run along the tight edges (to 1e-12)
+        if out.any():
+            t = min(t, float(np.min(ev[out] / -ebd[out])))
+        if not (0.0 < t < math.inf):
+            return None
+        x = x + t * d
+    else:
+        return None
+    p = c + frame @ x
+    value = float(gfar @ p + wt @ np.abs(nd @ p))
+    slack = 2.0 * _PLANAR_TIGHT * float(wt @ bn) + 1.1 * tol * 2.0 * math.tan(r)
+    return p / np.linalg.norm(p), (value - slack) * math.cos(r), step
+
+
 def _classify_nodes(prob: _Problem, cell_of, nodes, c, r, m):
     """Classify (cell, node) pairs, opening nodes wider than their cell.
 
@@ -1042,7 +1145,9 @@ def _exact_search(prob: _Problem, alt_tol: float) -> _SearchResult:
         # many great circles through (almost) one point: their count stops falling as cells shrink,
         # and their vertices coincide, so enumerating them is cheap after all
         concurrent = (r < _TINY_RADIUS) & (n_great >= 0.9 * parent_great) & (n_great <= _LEAF_GREAT_TINY)
-        leafable = ((n_great <= _LEAF_GREAT) | concurrent) & (n_small <= _LEAF_SMALL)
+        # or, this small, solved as a convex problem in the tangent plane (_planar_leaf)
+        planar = (r <= _PLANAR_RADIUS) & (n_great > _LEAF_GREAT)
+        leafable = ((n_great <= _LEAF_GREAT) | concurrent | planar) & (n_small <= _LEAF_SMALL)
         to_leaf = (live | alt) & leafable
         stuck = live & ~leafable & (r < _MIN_RADIUS)
         if stuck.any():
@@ -1075,7 +1180,16 @@ def _exact_search(prob: _Problem, alt_tol: float) -> _SearchResult:
             g_extra, act = _classify_terms(nd, wt, c[i], r[i], flat)
             g_leaf = gfar[i] + g_extra
             nd, wt = nd[act], wt[act]
-            pts = _leaf_candidates(nd, wt, flat, prob.rho_in, int(face[i]), s0[i], t0[i], h[i], c[i], r[i], g_leaf)
+            pts = solved = None
+            if planar[i] and len(nd) > _LEAF_GREAT and not (flat and np.any(np.abs(nd @ c[i]) >= math.cos(_RHO + r[i]) - 1e-12)):
+                solved = _planar_leaf(nd, wt, g_leaf, c[i], r[i], int(face[i]), s0[i], t0[i], h[i])
+                if solved is not None:
+                    pts = solved[0][None, :]
+                    # the cell's minimum is known to a factor cos r: the rest goes into error_bound
+                    unresolved_lower = min(unresolved_lower, max(float(lb[i]), solved[1]))
+                    work += _LEAF_OVERHEAD + (solved[2] + 1) * len(nd) // 4
+            if pts is None and (concurrent[i] or n_great[i] <= _LEAF_GREAT):
+                pts = _leaf_candidates(nd, wt, flat, prob.rho_in, int(face[i]), s0[i], t0[i], h[i], c[i], r[i], g_leaf)
             if pts is None:  # too many vertices inside: split it after all (or give up below the radius floor)
                 if r[i] >= _MIN_RADIUS:
                     split[i] = True
@@ -1085,8 +1199,9 @@ def _exact_search(prob: _Problem, alt_tol: float) -> _SearchResult:
             if not len(pts):
                 continue
             vals = _local_values(pts, g_leaf, nd, wt, flat)
-            work += _LEAF_OVERHEAD + len(nd) * (len(nd) // 2 + len(pts)) // _LEAF_WORK_DIVISOR
-            if flat:  # each 1° circle costs a few more numpy calls
+            if solved is None:
+                work += _LEAF_OVERHEAD + len(nd) * (len(nd) // 2 + len(pts)) // _LEAF_WORK_DIVISOR
+            if flat and solved is None:  # each 1° circle costs a few more numpy calls
                 work += _LEAF_OVERHEAD * int(np.count_nonzero(np.abs(nd @ c[i]) >= math.cos(_RHO + r[i])))
             k = int(np.argmin(vals))
             if vals[k] < best:

@@ -539,3 +539,78 @@ def test_tree_evaluation_matches_dense_sum():
         tree = prob.values(u)  # again, with the nodes built by the first call
         dense = orientation._objective(dirs, merged, u, flat)
         assert np.allclose(tree, dense, rtol=1e-12, atol=1e-12 * merged.sum())
+
+
+# ---------------------------------------------------------------------------------------------
+# Tiny cells crossed by many great circles: the tangent-plane walk (_planar_leaf)
+# ---------------------------------------------------------------------------------------------
+
+
+def _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h):
+    """min over a cell of g·u + Σ w|n·u| by enumerating every vertex of its circles and edges."""
+    circles = np.vstack([nd, orientation._edge_normals(face, s0, t0, h)])
+    i, k = np.triu_indices(len(circles), 1)
+    v = np.cross(circles[i], circles[k])
+    norm = np.linalg.norm(v, axis=1)
+    v = v[norm > 0] / norm[norm > 0, None]
+    v *= np.sign(v[:, orientation._FACES[face][0]])[:, None]
+    v = v[orientation._inside_cell(v, face, s0, t0, h, tol=1e-15)]
+    return float((v @ g + np.abs(v @ nd.T) @ wt).min())
+
+
+def test_planar_leaf_matches_vertex_enumeration():
+    """The walk in the tangent plane finds the cell's minimum (to rounding) and a valid, tight lower
+    bound, for lines through a small disc anywhere in (or beside) the cell, some exactly concurrent."""
+    import holeopt.orientation as orientation
+
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        face = int(rng.integers(0, 3))
+        h = 2.0 ** -int(rng.integers(20, 23))
+        s0, t0 = int(rng.integers(-3, 3)) * h, int(rng.integers(-3, 3)) * h
+        c, r = orientation._cell_geometry(np.array([face]), np.array([s0]), np.array([t0]), np.array([h]))
+        c, r = c[0], float(r[0])
+        k = int(rng.integers(100, 300))
+        axes = orientation._FACES[face]
+        centre = np.zeros(3)
+        centre[axes] = [1.0, s0 + rng.uniform(-0.5, 1.5) * h, t0 + rng.uniform(-0.5, 1.5) * h]
+        spread = h * 10.0 ** rng.uniform(-4, 0)
+        through = centre + spread * rng.normal(size=(k, 3))
+        if trial % 3 == 0:
+            through[: k // 2] = centre
+        nd = np.cross(rng.normal(size=(k, 3)), through)
+        nd /= np.linalg.norm(nd, axis=1)[:, None]
+        wt = rng.uniform(0.1, 1.0, k)
+        g = wt.sum() * (rng.uniform(0, 2) * rng.normal(size=3) + rng.uniform(0, 3) * c)
+        u, lower, _ = orientation._planar_leaf(nd, wt, g, c, r, face, s0, t0, h)
+        exact = _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h)
+        scale = float(np.abs(g).sum() + wt.sum())
+        assert orientation._inside_cell(u[None], face, s0, t0, h)[0]
+        assert u @ g + np.abs(u @ nd.T) @ wt <= exact + 1e-14 * scale
+        assert exact - 1e-12 * scale <= lower <= exact + 1e-14 * scale
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_near_concurrent_great_circles_match_brute_force(seed, monkeypatch):
+    """A tall tube on a tilted axis whose wall normals carry float32-like noise: ~300 great circles
+    pass within 1e-6 rad of the axis, so the cells there are solved by the tangent-plane walk; the
+    result is still the arrangement's exact minimum."""
+    import holeopt.orientation as orientation
+
+    solved = []
+    walk = orientation._planar_leaf
+    monkeypatch.setattr(orientation, "_planar_leaf", lambda *args: solved.append(walk(*args)) or solved[-1])
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    n, a = ring(axis, 150, 10.0, 60.0, phase=rng.uniform())
+    n = np.vstack([n + 3e-7 * rng.normal(size=n.shape), rng.normal(size=(6, 3))])
+    a = np.concatenate([a, rng.uniform(0.5, 2.0, 6)])
+    c = np.ones(len(n))
+    brute, _ = brute_force_minimum(n, a, c, "seed")
+    for objective in ("seed", "flat-aware"):
+        solved.clear()
+        o = optimize_orientation(n, a, c, objective=objective)
+        assert solved and all(s is not None for s in solved)
+        assert o.certified and o.error_bound <= 1e-7 * o.wve
+        assert o.wve == pytest.approx(brute, rel=1e-12)  # no facet lies within 1° of horizontal there
+        assert axis_angle(o.build_direction, axis) < 1e-5
