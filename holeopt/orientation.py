@@ -1089,7 +1089,9 @@ def _exact_search(prob: _Problem, alt_tol: float) -> _SearchResult:
     cos_alt = math.cos(alt_rad)
 
     seeds = _seed_candidates(prob)
-    seed_vals = prob.values(seeds)
+    # a few dozen directions: one dense pass is cheaper than building the tree's nodes for them
+    dense = len(seeds) * len(prob.dirs) <= 4 * _CHUNK
+    seed_vals = _objective(prob.dirs, prob.w, seeds, flat) if dense else prob.values(seeds)
     i0 = int(np.argmin(seed_vals))
     best, best_dir = float(seed_vals[i0]), seeds[i0].copy()
     cand_dirs, cand_vals = [seeds], [seed_vals]
