@@ -39,16 +39,19 @@ Searches
   (their vertices coincide and are evaluated once). Below 1e-9 rad a cell is not split: its bound
   goes into error_bound.
 
-  Tiny cells, many circles. Real meshes meet at one point hundreds of great circles that are not
-  quite concurrent (the vertical walls of a curved part all pass within float32 noise of ±Z), so
-  their O(K²) vertices are all distinct and enumerating them costs O(K³). A cell of radius
-  r ≤ 1e-6 crossed by more than 96 great circles and no 1° circle is instead solved as the convex
-  problem it is in the tangent plane at its centre c: with u = (c + x)/|c + x|, H(x) = f(c + x) is
-  convex and piecewise linear in x and the cell is a quadrilateral, so a walk from vertex to
-  vertex along the lines (each step to the minimum along one ray, O(K log K)) ends at the minimum
-  of H, proven where no ray along a line through it (nor any of 8 directions 45° apart) descends.
-  Since 1 ≤ |c + x| ≤ sec r, the cell's minimum of f lies between H_min·cos r and the value at the
-  walk's point: a factor 1 − cos r ≤ 5e-13, which goes into error_bound.
+  Small cells, many circles. Real meshes meet at one point hundreds of great circles (the vertical
+  walls of a curved part all pass through ±Z, or within float32 noise of it), so the cells there
+  stay crossed by hundreds of circles down to the radius floor, and enumerating their O(K²)
+  vertices costs O(K³). A cell of radius r ≤ 1e-3 crossed by more than 96 great circles and no
+  1° circle is instead solved as the convex problem it is in the tangent plane at its centre c:
+  with u = (c + x)/|c + x|, H(x) = f(c + x) is convex and piecewise linear in x and the cell is a
+  quadrilateral, so a walk from vertex to vertex along the lines (each step to the minimum along
+  one ray, O(K log K)) ends at the minimum of H, proven where no ray along a line through it (nor
+  any of 8 directions 45° apart) descends. Since 1 ≤ |c + x| ≤ sec r, the cell's minimum of f lies
+  between H_min·cos r and the value at the walk's point, and closer when H rises steeply from its
+  minimum (_planar_leaf). The cell is settled when that gap is within the search's tie tolerance
+  1e-12·Σ w_k, when its lower bound cannot beat the incumbent, or when r ≤ 1e-6 (the gap is then
+  at most 5e-13 of the value); the gap goes into error_bound. Otherwise it is split.
 
   Normals tree. Each level would reclassify every active term of every cell; with 10⁵ distinct
   normals (curved surfaces, float32 noise) that dominates. So the merged normals are sorted by the
@@ -162,7 +165,7 @@ _PAIR_BLOCK = 200_000  # circle pairs per block when enumerating vertices
 _LEAF_EVALUATIONS = 5_000_000  # (candidate, term) evaluations allowed in one cell before splitting it
 _TINY_RADIUS = 1e-6
 _MIN_RADIUS = 1e-9  # cells are not split below this radius, rad (their bound goes into error_bound)
-_PLANAR_RADIUS = 1e-6  # cells this small crossed only by great circles are solved in the tangent plane
+_PLANAR_RADIUS = 1e-3  # cells this small crossed only by great circles are solved in the tangent plane
 _PLANAR_STEPS = 400  # steps of that walk before the cell is enumerated or split instead
 _PLANAR_TIGHT = 1e-15  # lines this close to the walk's point (rad) count as through it
 _COMPASS = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
@@ -893,8 +896,8 @@ def _abs_sums(v: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def _planar_leaf(nd, wt, gfar, c, r, face, s0, t0, h):
-    """Minimum over a tiny cell of h(u) = gfar·u + Σ_k wt_k |nd_k·u| (its terms (N, 3), (N,) all
-    great circles: no 1° circle touches the cell), by a walk in the tangent plane at c.
+    """Minimum over a small cell of h(u) = gfar·u + Σ_k wt_k |nd_k·u| ≥ 0 (its terms (N, 3), (N,)
+    all great circles: no 1° circle touches the cell), by a walk in the tangent plane at c.
 
     With u = (c + x)/|c + x|, x = x1·e1 + x2·e2 ⊥ c: H(x) = h(c + x) is convex and piecewise linear
     (its kinks are the lines nd_k·(c + x) = 0), the cell is a convex quadrilateral P (great circles
@@ -904,8 +907,12 @@ def _planar_leaf(nd, wt, gfar, c, r, face, s0, t0, h):
     derivative turns ≥ 0, or P's edge). It stops at an x where no such ray descends: H is linear on
     each sector between consecutive rays, so x is then the minimum of H over P (up to 1e-12 of H's
     slope per unit length, and lines closer than _PLANAR_TIGHT to x taken as through it, both in the
-    bound). Every u in the cell has h(u) ≥ min_P H·cos r, and u* = (c + x)/|c + x| has h(u*) ≤ H(x):
-    the cell's minimum is found to a factor ≥ cos r ≥ 1 − 5e-13 (r ≤ _PLANAR_RADIUS).
+    bound). Every u in the cell has h(u) ≥ min_P H·cos r, and u* = (c + x)/|c + x| has h(u*) ≤ H(x).
+    Sharper: when H rises from x at least at rate κ > 0 in every direction (the smallest derivative
+    over the rays: between two rays ≤ 45° apart it is at least the smaller end's), a point v of the
+    cell with h(v) < h(u*) ≤ H(x) has H(v) ≤ h(v)·sec r < H(x)·sec r, so |v − x| < ρ =
+    H(x)(sec r − 1)/κ, and h(v) ≥ H(x)/√(1 + (|x| + ρ)²): for a sharp minimum the bound is within
+    ~|x|·ρ ≈ r³·H/κ of h(u*), far below the search's tie tolerance.
 
     Returns (u* (3,), a lower bound of h over the cell, steps), or None when the walk does not end
     within _PLANAR_STEPS steps (the cell is then enumerated or split instead).
@@ -959,8 +966,17 @@ def _planar_leaf(nd, wt, gfar, c, r, face, s0, t0, h):
         return None
     p = c + frame @ x
     value = float(gfar @ p + wt @ np.abs(nd @ p))
-    slack = 2.0 * _PLANAR_TIGHT * float(wt @ bn) + 1.1 * tol * 2.0 * math.tan(r)
-    return p / np.linalg.norm(p), (value - slack) * math.cos(r), step
+    slack = 2.0 * _PLANAR_TIGHT * float(wt[tight] @ bn[tight]) + 1.1 * tol * 2.0 * math.tan(r)
+    lower = value - slack  # min over P of H; h = H/|c + x| ≥ it·cos r when it is ≥ 0 (h ≥ 0: f's terms)
+    if lower <= 0.0:
+        return p / np.linalg.norm(p), lower, step
+    lower *= math.cos(r)
+    kappa = float(np.min(deriv)) - tol  # H rises at least this fast from x, in every direction into P
+    if kappa > 0.0:  # a point beating u* has H(v) < value·sec r, so |v − x| < rho
+        rho = (value * (1.0 / math.cos(r) - 1.0) + slack) / kappa
+        reach = min(math.hypot(x[0], x[1]) + rho, math.tan(r))
+        lower = max(lower, (value - slack) / math.sqrt(1.0 + reach * reach))
+    return p / np.linalg.norm(p), lower, step
 
 
 def _classify_nodes(prob: _Problem, cell_of, nodes, c, r, m):
@@ -1186,10 +1202,14 @@ def _exact_search(prob: _Problem, alt_tol: float) -> _SearchResult:
             if planar[i] and len(nd) > _LEAF_GREAT and not (flat and np.any(np.abs(nd @ c[i]) >= math.cos(_RHO + r[i]) - 1e-12)):
                 solved = _planar_leaf(nd, wt, g_leaf, c[i], r[i], int(face[i]), s0[i], t0[i], h[i])
                 if solved is not None:
-                    pts = solved[0][None, :]
-                    # the cell's minimum is known to a factor cos r: the rest goes into error_bound
-                    unresolved_lower = min(unresolved_lower, max(float(lb[i]), solved[1]))
                     work += _LEAF_OVERHEAD + (solved[2] + 1) * len(nd) // 4
+                    gap = float(_local_values(solved[0][None, :], g_leaf, nd, wt, flat)[0]) - solved[1]
+                    if r[i] <= _TINY_RADIUS or gap <= eps or solved[1] >= best - eps:  # else: split it
+                        pts = solved[0][None, :]
+                        # the cell's minimum is known to within the gap: it goes into error_bound
+                        unresolved_lower = min(unresolved_lower, max(float(lb[i]), solved[1]))
+                    else:
+                        solved = None
             if pts is None and (concurrent[i] or n_great[i] <= _LEAF_GREAT):
                 pts = _leaf_candidates(nd, wt, flat, prob.rho_in, int(face[i]), s0[i], t0[i], h[i], c[i], r[i], g_leaf)
             if pts is None:  # too many vertices inside: split it after all (or give up below the radius floor)

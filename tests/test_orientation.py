@@ -559,14 +559,15 @@ def _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h):
 
 
 def test_planar_leaf_matches_vertex_enumeration():
-    """The walk in the tangent plane finds the cell's minimum (to rounding) and a valid, tight lower
-    bound, for lines through a small disc anywhere in (or beside) the cell, some exactly concurrent."""
+    """The walk in the tangent plane finds the minimum of the cell's planar model, which on the sphere
+    is the cell's minimum up to the cell's curvature, and a valid lower bound (tight on tiny cells),
+    for lines through a small disc anywhere in (or beside) the cell, some exactly concurrent."""
     import holeopt.orientation as orientation
 
     rng = np.random.default_rng(11)
-    for trial in range(60):
+    for trial in range(100):
         face = int(rng.integers(0, 3))
-        h = 2.0 ** -int(rng.integers(20, 23))
+        h = 2.0 ** -int(rng.integers(9, 23))  # r from 1.4e-3 down to 1.7e-7
         s0, t0 = int(rng.integers(-3, 3)) * h, int(rng.integers(-3, 3)) * h
         c, r = orientation._cell_geometry(np.array([face]), np.array([s0]), np.array([t0]), np.array([h]))
         c, r = c[0], float(r[0])
@@ -581,13 +582,17 @@ def test_planar_leaf_matches_vertex_enumeration():
         nd = np.cross(rng.normal(size=(k, 3)), through)
         nd /= np.linalg.norm(nd, axis=1)[:, None]
         wt = rng.uniform(0.1, 1.0, k)
-        g = wt.sum() * (rng.uniform(0, 2) * rng.normal(size=3) + rng.uniform(0, 3) * c)
+        far = rng.normal(size=(int(rng.integers(1, 50)), 3))  # terms keeping one sign on the cell
+        far = far[np.abs(far @ c) > 2.0 * r * np.linalg.norm(far, axis=1)]
+        g = (np.sign(far @ c) * rng.uniform(0.0, 3.0, len(far))) @ far  # so h = Σ w |·| ≥ 0 on the cell
         u, lower, _ = orientation._planar_leaf(nd, wt, g, c, r, face, s0, t0, h)
         exact = _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h)
         scale = float(np.abs(g).sum() + wt.sum())
         assert orientation._inside_cell(u[None], face, s0, t0, h)[0]
-        assert u @ g + np.abs(u @ nd.T) @ wt <= exact + 1e-14 * scale
-        assert exact - 1e-12 * scale <= lower <= exact + 1e-14 * scale
+        assert u @ g + np.abs(u @ nd.T) @ wt <= exact / math.cos(r) + 1e-14 * scale
+        assert lower <= exact + 1e-14 * scale  # a valid bound ...
+        if r <= orientation._TINY_RADIUS:
+            assert lower >= exact - 1e-12 * scale  # ... tight on tiny cells
 
 
 @pytest.mark.parametrize("seed", [0, 1])
