@@ -2,7 +2,7 @@
 
 The part's holes, weights and coefficients are found once (as `analyze` does), then both modules'
 `optimize_orientation` run on the same normals, areas and coefficients, for each objective. Reported
-per part: the angle between the two optima (up to sign), their WVEs and the difference relative to
+per part: the angle between the two optima (as directions: a part turned upside down is 180°), their WVEs and the difference relative to
 the certificate's tolerance (CERTIFY_RTOL·WVE + CERTIFY_ATOL·d/2·Σ c_j A_j |n_j|), both error bounds,
 `certified`, the alternatives (count, and whether each old one has a new one within 0.5° and
 tolerance), and the times.
@@ -11,7 +11,8 @@ tolerance), and the times.
     .venv/bin/python bench/compare_orientation.py --old /tmp/orientation_old.py [--objective seed] [--only NAME ...]
 
 Exit status 1 when a pair disagrees beyond the tolerance (the larger of the two error bounds plus
-the certificate's tolerance) or when one is certified and the other not.
+the certificate's tolerance), when one is certified and the other not, when an old alternative has
+no new one, or when the build directions differ by 1e-3° or more (a flip counts: WVE(u) = WVE(−u)).
 """
 
 from __future__ import annotations
@@ -61,6 +62,11 @@ def part_terms(path: str):
     return mesh.normals, mesh.areas, coefficients
 
 
+def signed_angle_deg(u, v) -> float:
+    c = float(np.dot(u, v)) / (np.linalg.norm(u) * np.linalg.norm(v))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
 def timed(fn, *args, **kwargs):
     t0 = time.perf_counter()
     out = fn(*args, **kwargs)
@@ -83,6 +89,7 @@ def compare(old, new, normals, areas, coefficients, objective: str, d: float = 0
     dw = o_new.wve - o_old.wve
     return {
         "angle_deg": axis_angle_deg(o_old.build_direction, o_new.build_direction),
+        "signed_deg": signed_angle_deg(o_old.build_direction, o_new.build_direction),
         "theta_old": (o_old.theta_x, o_old.theta_y), "theta_new": (o_new.theta_x, o_new.theta_y),
         "wve_old": o_old.wve, "wve_new": o_new.wve, "dwve": dw, "dwve_over_tol": dw / tol if tol > 0 else 0.0,
         "eb_old": o_old.error_bound, "eb_new": o_new.error_bound,
@@ -90,7 +97,7 @@ def compare(old, new, normals, areas, coefficients, objective: str, d: float = 0
         "alts_old": len(o_old.alternatives), "alts_new": len(o_new.alternatives), "alts_missing": missing,
         "t_old": t_old, "t_new": t_new,
         "ok": abs(dw) <= allowed and o_old.certified == o_new.certified and missing == 0
-              and o_new.wve <= o_old.wve + allowed,
+              and o_new.wve <= o_old.wve + allowed and signed_angle_deg(o_old.build_direction, o_new.build_direction) < 1e-3,
     }
 
 
@@ -108,7 +115,7 @@ def main(argv=None) -> int:
     if args.only:
         paths = [p for p in paths if any(s.lower() in os.path.basename(p).lower() for s in args.only)]
     bad = 0
-    print("| part | objective | angle ° | θ old | θ new | WVE old | WVE new | ΔWVE / tol | error bound old / new | certified old / new | alternatives old / new (missing) | s old / new |")
+    print("| part | objective | angle ° (up to sign / signed) | θ old | θ new | WVE old | WVE new | ΔWVE / tol | error bound old / new | certified old / new | alternatives old / new (missing) | s old / new |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     sums = {}
     for path in paths:
@@ -119,7 +126,7 @@ def main(argv=None) -> int:
             s = sums.setdefault(objective, [0.0, 0.0])
             s[0] += r["t_old"]
             s[1] += r["t_new"]
-            print(f"| {os.path.relpath(path, args.models)} | {objective} | {r['angle_deg']:.2e} | "
+            print(f"| {os.path.relpath(path, args.models)} | {objective} | {r['angle_deg']:.2e} / {r['signed_deg']:.2e} | "
                   f"{r['theta_old'][0]:.3f}, {r['theta_old'][1]:.3f} | {r['theta_new'][0]:.3f}, {r['theta_new'][1]:.3f} | "
                   f"{r['wve_old']:.9g} | {r['wve_new']:.9g} | {r['dwve_over_tol']:+.2e} | {r['eb_old']:.2e} / {r['eb_new']:.2e} | "
                   f"{r['cert_old']} / {r['cert_new']} | {r['alts_old']} / {r['alts_new']} ({r['alts_missing']}) | "

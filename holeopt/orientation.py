@@ -969,14 +969,24 @@ def _planar_leaf(nd, wt, gfar, c, r, face, s0, t0, h):
     slack = 2.0 * _PLANAR_TIGHT * float(wt[tight] @ bn[tight]) + 1.1 * tol * 2.0 * math.tan(r)
     lower = value - slack  # min over P of H; h = H/|c + x| ≥ it·cos r when it is ≥ 0 (h ≥ 0: f's terms)
     if lower <= 0.0:
-        return p / np.linalg.norm(p), lower, step
+        return _snapped(p / np.linalg.norm(p)), lower, step
     lower *= math.cos(r)
     kappa = float(np.min(deriv)) - tol  # H rises at least this fast from x, in every direction into P
     if kappa > 0.0:  # a point beating u* has H(v) < value·sec r, so |v − x| < rho
         rho = (value * (1.0 / math.cos(r) - 1.0) + slack) / kappa
         reach = min(math.hypot(x[0], x[1]) + rho, math.tan(r))
         lower = max(lower, (value - slack) / math.sqrt(1.0 + reach * reach))
-    return p / np.linalg.norm(p), lower, step
+    return _snapped(p / np.linalg.norm(p)), lower, step
+
+
+def _snapped(u: np.ndarray) -> np.ndarray:
+    """Unit u with components below 1e-15 set to 0: a point the walk reaches at an axis (a cell
+    corner) comes out as that axis exactly, whose (θx, θy) do not depend on the sign of rounding."""
+    small = np.abs(u) < 1e-15
+    if not small.any():
+        return u
+    u = np.where(small, 0.0, u)
+    return u / np.linalg.norm(u)
 
 
 def _classify_nodes(prob: _Problem, cell_of, nodes, c, r, m):
