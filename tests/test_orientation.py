@@ -619,3 +619,22 @@ def test_near_concurrent_great_circles_match_brute_force(seed, monkeypatch):
         assert o.certified and o.error_bound <= 1e-7 * o.wve
         assert o.wve == pytest.approx(brute, rel=1e-12)  # no facet lies within 1° of horizontal there
         assert axis_angle(o.build_direction, axis) < 1e-5
+
+
+def test_minimum_at_an_axis_keeps_its_angles():
+    """Many vertical walls meet at +Z, a corner of the cells around it, where the tangent-plane walk
+    ends: its point must be +Z exactly, whose angles are (0°, 0°), not one 1e-20 off, which
+    angles_for_direction turns into −Z as (180°, 0°) (the part upside down)."""
+    import holeopt.orientation as orientation
+
+    rng = np.random.default_rng(12)
+    phi = rng.uniform(0.0, 2.0 * np.pi, 300)
+    walls = np.stack([np.cos(phi), np.sin(phi), np.zeros(300)], axis=1)
+    wt = rng.uniform(0.5, 2.0, 300)
+    g = np.array([0.0, 0.0, 40.0])  # the tops and bottoms, far from their cells' circles
+    for s0, t0, h in ((-2.0**-11, 0.0, 2.0**-11), (0.0, 0.0, 2.0**-11), (-2.0**-12, -2.0**-12, 2.0**-12)):
+        c, r = orientation._cell_geometry(np.array([2]), np.array([s0]), np.array([t0]), np.array([h]))
+        u, _, _ = orientation._planar_leaf(walls, wt, g, c[0], float(r[0]), 2, s0, t0, h)
+        assert u.tolist() == [0.0, 0.0, 1.0]
+        a = angles_for_direction(u)
+        assert (a.theta_x, a.theta_y, a.flipped) == (0.0, 0.0, False)
