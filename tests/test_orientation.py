@@ -539,3 +539,102 @@ def test_tree_evaluation_matches_dense_sum():
         tree = prob.values(u)  # again, with the nodes built by the first call
         dense = orientation._objective(dirs, merged, u, flat)
         assert np.allclose(tree, dense, rtol=1e-12, atol=1e-12 * merged.sum())
+
+
+# ---------------------------------------------------------------------------------------------
+# Tiny cells crossed by many great circles: the tangent-plane walk (_planar_leaf)
+# ---------------------------------------------------------------------------------------------
+
+
+def _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h):
+    """min over a cell of g·u + Σ w|n·u| by enumerating every vertex of its circles and edges."""
+    circles = np.vstack([nd, orientation._edge_normals(face, s0, t0, h)])
+    i, k = np.triu_indices(len(circles), 1)
+    v = np.cross(circles[i], circles[k])
+    norm = np.linalg.norm(v, axis=1)
+    v = v[norm > 0] / norm[norm > 0, None]
+    v *= np.sign(v[:, orientation._FACES[face][0]])[:, None]
+    v = v[orientation._inside_cell(v, face, s0, t0, h, tol=1e-15)]
+    return float((v @ g + np.abs(v @ nd.T) @ wt).min())
+
+
+def test_planar_leaf_matches_vertex_enumeration():
+    """The walk in the tangent plane finds the minimum of the cell's planar model, which on the sphere
+    is the cell's minimum up to the cell's curvature, and a valid lower bound (tight on tiny cells),
+    for lines through a small disc anywhere in (or beside) the cell, some exactly concurrent."""
+    import holeopt.orientation as orientation
+
+    rng = np.random.default_rng(11)
+    for trial in range(100):
+        face = int(rng.integers(0, 3))
+        h = 2.0 ** -int(rng.integers(9, 23))  # r from 1.4e-3 down to 1.7e-7
+        s0, t0 = int(rng.integers(-3, 3)) * h, int(rng.integers(-3, 3)) * h
+        c, r = orientation._cell_geometry(np.array([face]), np.array([s0]), np.array([t0]), np.array([h]))
+        c, r = c[0], float(r[0])
+        k = int(rng.integers(100, 300))
+        axes = orientation._FACES[face]
+        centre = np.zeros(3)
+        centre[axes] = [1.0, s0 + rng.uniform(-0.5, 1.5) * h, t0 + rng.uniform(-0.5, 1.5) * h]
+        spread = h * 10.0 ** rng.uniform(-4, 0)
+        through = centre + spread * rng.normal(size=(k, 3))
+        if trial % 3 == 0:
+            through[: k // 2] = centre
+        nd = np.cross(rng.normal(size=(k, 3)), through)
+        nd /= np.linalg.norm(nd, axis=1)[:, None]
+        wt = rng.uniform(0.1, 1.0, k)
+        far = rng.normal(size=(int(rng.integers(1, 50)), 3))  # terms keeping one sign on the cell
+        far = far[np.abs(far @ c) > 2.0 * r * np.linalg.norm(far, axis=1)]
+        g = (np.sign(far @ c) * rng.uniform(0.0, 3.0, len(far))) @ far  # so h = Σ w |·| ≥ 0 on the cell
+        u, lower, _ = orientation._planar_leaf(nd, wt, g, c, r, face, s0, t0, h)
+        exact = _cell_vertex_minimum(orientation, nd, wt, g, face, s0, t0, h)
+        scale = float(np.abs(g).sum() + wt.sum())
+        assert orientation._inside_cell(u[None], face, s0, t0, h)[0]
+        assert u @ g + np.abs(u @ nd.T) @ wt <= exact / math.cos(r) + 1e-14 * scale
+        assert lower <= exact + 1e-14 * scale  # a valid bound ...
+        if r <= orientation._TINY_RADIUS:
+            assert lower >= exact - 1e-12 * scale  # ... tight on tiny cells
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_near_concurrent_great_circles_match_brute_force(seed, monkeypatch):
+    """A tall tube on a tilted axis whose wall normals carry float32-like noise: ~300 great circles
+    pass within 1e-6 rad of the axis, so the cells there are solved by the tangent-plane walk; the
+    result is still the arrangement's exact minimum."""
+    import holeopt.orientation as orientation
+
+    solved = []
+    walk = orientation._planar_leaf
+    monkeypatch.setattr(orientation, "_planar_leaf", lambda *args: solved.append(walk(*args)) or solved[-1])
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    n, a = ring(axis, 150, 10.0, 60.0, phase=rng.uniform())
+    n = np.vstack([n + 3e-7 * rng.normal(size=n.shape), rng.normal(size=(6, 3))])
+    a = np.concatenate([a, rng.uniform(0.5, 2.0, 6)])
+    c = np.ones(len(n))
+    brute, _ = brute_force_minimum(n, a, c, "seed")
+    for objective in ("seed", "flat-aware"):
+        solved.clear()
+        o = optimize_orientation(n, a, c, objective=objective)
+        assert solved and all(s is not None for s in solved)
+        assert o.certified and o.error_bound <= 1e-7 * o.wve
+        assert o.wve == pytest.approx(brute, rel=1e-12)  # no facet lies within 1° of horizontal there
+        assert axis_angle(o.build_direction, axis) < 1e-5
+
+
+def test_minimum_at_an_axis_keeps_its_angles():
+    """Many vertical walls meet at +Z, a corner of the cells around it, where the tangent-plane walk
+    ends: its point must be +Z exactly, whose angles are (0°, 0°), not one 1e-20 off, which
+    angles_for_direction turns into −Z as (180°, 0°) (the part upside down)."""
+    import holeopt.orientation as orientation
+
+    rng = np.random.default_rng(12)
+    phi = rng.uniform(0.0, 2.0 * np.pi, 300)
+    walls = np.stack([np.cos(phi), np.sin(phi), np.zeros(300)], axis=1)
+    wt = rng.uniform(0.5, 2.0, 300)
+    g = np.array([0.0, 0.0, 40.0])  # the tops and bottoms, far from their cells' circles
+    for s0, t0, h in ((-2.0**-11, 0.0, 2.0**-11), (0.0, 0.0, 2.0**-11), (-2.0**-12, -2.0**-12, 2.0**-12)):
+        c, r = orientation._cell_geometry(np.array([2]), np.array([s0]), np.array([t0]), np.array([h]))
+        u, _, _ = orientation._planar_leaf(walls, wt, g, c[0], float(r[0]), 2, s0, t0, h)
+        assert u.tolist() == [0.0, 0.0, 1.0]
+        a = angles_for_direction(u)
+        assert (a.theta_x, a.theta_y, a.flipped) == (0.0, 0.0, False)
