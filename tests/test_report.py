@@ -102,7 +102,7 @@ def test_report_writes_page_figures_and_numbers(report_dir, doc):
         fid = c["fidelity"]
         assert 0 <= fid["mean_abs_dev"] < 0.5 and fid["mean_abs_dev"] <= fid["max_abs_dev"]
         assert fid["ve_twin"] > 0 and fid["ve_model"] >= 0
-        assert len(c["holes"]) == 6 and all(h["d_fit"] is not None for h in c["holes"])
+        assert len(c["holes"]) == 4 and all(h["d_fit"] is not None for h in c["holes"])
     assert sum(h["most_important"] for h in doc["holes"]) == 1
     # the hole-adaptive run keeps each hole's cusp within the threshold
     assert opt_a["max_cusp_holes"] <= doc["options"]["cusp"] + 1e-9

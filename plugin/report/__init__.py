@@ -28,12 +28,12 @@ from holeopt.errors import UserError
 __all__ = ["Case", "Section", "add_arguments", "build_report", "run_report"]
 
 FIGURES = (
-    ("fig08_holes.png", "Detected holes", "The part as in the STL and at the optimal orientation; each detected "
+    ("fig08_holes.png", "Detected holes", "The part as in the STL and at the chosen orientation; each detected "
      "hole's facets coloured and labelled (cf. the paper's fig. 8)."),
     ("fig09_wve.png", "WVE landscape", "Weighted volumetric error (eq. 22, the analysis' objective and weights) over the "
      "rotation angles; ★ optimum, ○ alternatives within tolerance, □ the original orientation (cf. fig. 9)."),
     ("fig10_layers.png", "Layer heights", "Layer height against z for the three slicing runs; shaded bands: the holes' "
-     "z-ranges at the optimal orientation (cf. fig. 10)."),
+     "z-ranges at the chosen orientation (cf. fig. 10)."),
     ("fig11_cusp.png", "Cusp heights", "Largest cusp height per layer: (a) over all facets for the three runs, (b) per "
      "hole for the hole-adaptive run, with the threshold (cf. fig. 11)."),
     ("fig14_virtual_print.png", "Virtual print", "The G-code of each run rebuilt by the digital twin (bead by bead) and cut "
@@ -112,8 +112,9 @@ def run_report(args) -> int:
     doc = build_report(args.stl, out_dir, profile, options, args.layer_height, args.comments, args.keep_gcode)
     o = doc["orientation"]
     count = len(doc["holes"])
-    print(f"{args.stl}: {count} hole{'' if count == 1 else 's'}; optimal orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "
+    print(f"{args.stl}: {count} hole{'' if count == 1 else 's'}; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "
           f"(WVE {o['wve']:.4f} mm³, original {o['wve_original']:.4f})")
+    print(f"  {o['reason']}")
     print(f"  {'run':<26}{'layers':>7}{'time':>10}{'filament':>10}{'mean|dev|':>10}{'VE twin':>10}")
     for c in doc["cases"]:
         fid = c["fidelity"]
@@ -364,6 +365,7 @@ def report_document(analysis, cases: list[Case], important: int | None, stl_path
             "theta_x": _r(o.theta_x, 4), "theta_y": _r(o.theta_y, 4), "build_direction": [_r(v) for v in o.build_direction],
             "wve": _r(o.wve), "wve_original": _r(o.wve_original), "certified": bool(o.certified),
             "alternatives": [{"theta_x": _r(a.theta_x, 4), "theta_y": _r(a.theta_y, 4), "wve": _r(a.wve)} for a in o.alternatives],
+            "reason": analysis.placement.reason if analysis.placement is not None else "the hole error's optimum (--orient holes-only)",
         },
         "cases": out_cases,
         "figures": [name for name, _, _ in FIGURES],

@@ -130,7 +130,7 @@ def figure_holes(analysis) -> bytes:
     rng = np.random.default_rng(0)
     views = (
         ("as in the STL (original orientation)", mesh, np.eye(3)),
-        (f"optimal orientation θx = {o.theta_x:.1f}°, θy = {o.theta_y:.1f}°", analysis.oriented, o.rotation),
+        (f"chosen orientation θx = {o.theta_x:.1f}°, θy = {o.theta_y:.1f}°", analysis.oriented, o.rotation),
     )
     for k, (title, m, rot) in enumerate(views):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
@@ -177,6 +177,14 @@ def wve_landscape(analysis, n: int | None = None) -> tuple[np.ndarray, np.ndarra
     return angles, values.reshape(n, n)
 
 
+def _in_square(build_direction) -> tuple[float, float]:
+    """(θx, θy) in [0°, 180°]² of the build direction or of its opposite (the same WVE)."""
+    from holeopt.orientation import angles_for_direction
+
+    a = angles_for_direction(build_direction)
+    return a.theta_x, a.theta_y
+
+
 def figure_wve(analysis) -> bytes:
     """Fig. 9: WVE over (θx, θy) ∈ [0°, 180°]², the optimum, the alternatives and the original orientation."""
     angles, values = wve_landscape(analysis)
@@ -190,12 +198,19 @@ def figure_wve(analysis) -> bytes:
     cbar.set_label("WVE (mm³)")
     ax.plot([0], [0], marker="s", ms=9, mfc="none", mec="orange", mew=2, ls="none", clip_on=False,
             label=f"original (0°, 0°): {o.wve_original:.4f} mm³")
-    alts = [a for a in o.alternatives if abs(a.theta_x - o.theta_x) > 1e-6 or abs(a.theta_y - o.theta_y) > 1e-6]
+    best = analysis.optimum if analysis.optimum is not None else o
+    square = [_in_square(a.build_direction) for a in best.alternatives]  # u and −u weigh the same: shown in [0°, 180°]²
+    star = _in_square(best.build_direction)
+    alts = [a for a in square if abs(a[0] - star[0]) > 1e-6 or abs(a[1] - star[1]) > 1e-6]
     if alts:
-        ax.plot([a.theta_x for a in alts], [a.theta_y for a in alts], marker="o", ms=8, mfc="none", mec="white", mew=1.5,
+        ax.plot([a[0] for a in alts], [a[1] for a in alts], marker="o", ms=8, mfc="none", mec="white", mew=1.5,
                 ls="none", clip_on=False, label=f"alternatives ({len(alts)}) within tolerance")
-    ax.plot([o.theta_x], [o.theta_y], marker="*", ms=16, mfc="red", mec="white", mew=1, ls="none", clip_on=False,
-            label=f"optimum ({o.theta_x:.1f}°, {o.theta_y:.1f}°): {o.wve:.4f} mm³")
+    ax.plot([star[0]], [star[1]], marker="*", ms=16, mfc="red", mec="white", mew=1, ls="none", clip_on=False,
+            label=f"optimum over every direction ({star[0]:.1f}°, {star[1]:.1f}°): {best.wve:.4f} mm³")
+    if analysis.placement is not None and not np.allclose(o.build_direction, best.build_direction):
+        chosen = _in_square(o.build_direction)
+        ax.plot([chosen[0]], [chosen[1]], marker="D", ms=9, mfc="none", mec="red", mew=2, ls="none", clip_on=False,
+                label=f"chosen: {analysis.placement.chosen.label} ({chosen[0]:.1f}°, {chosen[1]:.1f}°): {o.wve:.4f} mm³")
     ax.set_xlabel("θx (°)")
     ax.set_ylabel("θy (°)")
     ax.set_xticks(np.arange(0, 181, 30))

@@ -149,10 +149,11 @@ def render_html(doc: dict, figures: list[tuple[str, str, str, bytes]]) -> str:
         f"(weights: {_esc(w['method'])}{cr}). Objective {_esc(opts['objective'])}, search {_esc(opts['search'])}, "
         f"σ1 = {opts['sigma1']}, d = {opts['layer_thickness']} mm; layers {opts['d_min']}–{opts['d_max']} mm, "
         f"cusp threshold {opts['cusp']} mm, uniform runs at {_f(opts['uniform_layer_height'], '.2f')} mm.</p>",
-        f'<p class="meta">Optimal orientation θx = {o["theta_x"]:.2f}°, θy = {o["theta_y"]:.2f}° (build direction '
+        f'<p class="meta">Orientation θx = {o["theta_x"]:.2f}°, θy = {o["theta_y"]:.2f}° (build direction '
         f"({', '.join(f'{v:.4f}' for v in o['build_direction'])})"
         f"{'' if o['certified'] else ', not certified'}): WVE {o['wve']:.4f} mm³ against {o['wve_original']:.4f} mm³ "
         f"as in the STL. Alternatives: {_esc(alt_text)}.</p>",
+        f'<p class="meta">Why: {_esc(o["reason"])}.</p>',
     ]
     for warning in part["warnings"]:
         out.append(f'<p class="note">Mesh warning: {_esc(warning)}</p>')
