@@ -14,6 +14,7 @@ from holeopt.mesh import load_stl, mesh_from_triangles  # noqa: E402
 from holeopt.placement import Placement, PlacementParams, choose_placement, mass_centre, measure, resting_placements  # noqa: E402
 from tests.conftest import MODELS  # noqa: E402
 from tests.fixtures import parts as P  # noqa: E402
+from tests.reference.print_measures import acceptable, print_measures, read_corners  # noqa: E402
 
 
 def mesh_of(solid):
@@ -149,28 +150,6 @@ def _voron_parts():
     return sorted(p for p in folder.iterdir() if p.suffix.lower() == ".stl")
 
 
-def _raw_triangles(path):
-    """(F, 3, 3) float64 corners read with numpy-stl (not holeopt's reader)."""
-    from stl import mesh as npstl
-
-    return np.asarray(npstl.Mesh.from_file(str(path)).vectors, dtype=np.float64)
-
-
-def _print_measures(triangles: np.ndarray, rotation: np.ndarray) -> tuple[float, float, float]:
-    """(height mm, flat bed contact mm², overhang mm² seen from above) of the part turned by
-    `rotation`: contact = facets facing down within 2° whose corners are all within 0.05 mm of the
-    lowest point; overhang = other facets facing down more steeply than 45° from vertical."""
-    t = triangles @ np.asarray(rotation).T
-    cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
-    nz = np.divide(cross[:, 2], 2 * area, out=np.zeros_like(area), where=area > 0)
-    z = t[..., 2]
-    low = z.min()
-    on_bed = (nz < -np.cos(np.radians(2.0))) & (z.max(axis=1) <= low + 0.05)
-    hanging = (nz < -np.sin(np.radians(45.0))) & ~on_bed & (z.min(axis=1) > low + 0.05)
-    return float(z.max() - low), float(area[on_bed].sum()), float((area[hanging] * -nz[hanging]).sum())
-
-
 @pytest.fixture(scope="module")
 def voron_choices():
     out = {}
@@ -178,22 +157,17 @@ def voron_choices():
         if path is None:
             pytest.skip("../shared is absent")
         doc = analyze(load_stl(path))
-        out[path.name] = (doc, _raw_triangles(path))
+        out[path.name] = (doc, read_corners(path))
     return out
 
 
 def test_voron_parts_keep_an_orientation_their_designers_would_accept(voron_choices):
     """Issue 11's target: on ≥ 95 % of the parts the chosen orientation is the designer's, or one at
-    most 1.3× as tall with at least half the flat bed contact and at most 1.2× + 20 mm² of overhang."""
-    accepted, refused = 0, []
-    for name, (doc, triangles) in voron_choices.items():
-        h0, c0, o0 = _print_measures(triangles, np.eye(3))
-        h, c, o = _print_measures(triangles, doc.orientation.rotation)
-        if np.allclose(doc.orientation.rotation, np.eye(3)) or (h <= 1.3 * h0 + 1e-6 and c >= 0.5 * c0 and o <= 1.2 * o0 + 20.0):
-            accepted += 1
-        else:
-            refused.append(f"{name}: {h:.1f} mm tall (designer {h0:.1f}), contact {c:.0f} ({c0:.0f}) mm², overhang {o:.0f} ({o0:.0f}) mm²")
-    assert accepted >= 0.95 * len(voron_choices), "\n".join(refused)
+    most 1.3× as tall with at least half the flat bed contact and at most 1.2× + 20 mm² of overhang
+    (tests/reference/print_measures.py measures them, not holeopt)."""
+    verdicts = {name: acceptable(corners, doc.orientation.rotation) for name, (doc, corners) in voron_choices.items()}
+    refused = [f"{name}: {why}" for name, (ok, why) in verdicts.items() if not ok]
+    assert len(refused) <= 0.05 * len(verdicts), "\n".join(refused)
 
 
 def test_voron_parts_are_not_turned_for_small_gains(voron_choices):
@@ -210,7 +184,7 @@ def test_voron_placements_are_exact_turns_resting_on_the_bed(voron_choices):
     for name, (doc, triangles) in voron_choices.items():
         u = doc.orientation.build_direction
         on_axis = np.isclose(np.abs(u).max(), 1.0, atol=1e-12)
-        _, contact, _ = _print_measures(triangles, doc.orientation.rotation)
+        _, contact, _ = print_measures(triangles, doc.orientation.rotation)
         assert on_axis or doc.placement.chosen.label.startswith("the "), name
         assert contact >= 4.0, name
         assert doc.oriented.bbox[0][2] == 0.0, name
