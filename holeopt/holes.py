@@ -396,11 +396,32 @@ def _wide_patches(mesh: Mesh, member: np.ndarray, pairs: np.ndarray, axis: np.nd
     index = np.full(len(member), -1, dtype=np.int64)
     index[facets] = np.arange(len(facets))
     _, labels = connected_components(len(facets), index[joined[:, 0]], index[joined[:, 1]])
+    u, v = _perpendicular(axis)
+    normals = mesh.normals[facets]
+    arcs = _arcs_by_label(np.arctan2(normals @ v, normals @ u), labels)
     order = np.argsort(labels, kind="stable")
     splits = np.flatnonzero(np.diff(labels[order])) + 1
-    pieces = [facets[g] for g in np.split(order, splits) if len(g) >= 3]
-    wide = [p for p in pieces if _arc_of_normals(mesh, p, axis) >= VOTE_SPREAD * params.report_coverage_deg]
+    wide_label = np.flatnonzero(np.degrees(arcs) >= VOTE_SPREAD * params.report_coverage_deg)
+    groups = np.split(order, splits)
+    wide = [facets[groups[k]] for k in wide_label if len(groups[k]) >= 3]
     return sorted(wide, key=lambda p: (-float(mesh.areas[p].sum()), int(p[0])))
+
+
+def _arcs_by_label(angles: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """(L,) for each label 0..L−1 of (N,) `labels`, the arc its (N,) `angles` (radians) span on the
+    circle: 2π less their largest gap (0 for a label with one angle)."""
+    count = int(labels.max()) + 1 if len(labels) else 0
+    order = np.lexsort((angles, labels))
+    a, lab = angles[order], labels[order]
+    first = np.flatnonzero(np.concatenate([[True], lab[1:] != lab[:-1]]))
+    last = np.concatenate([first[1:], [len(a)]]) - 1
+    inner = np.diff(a)
+    inner[last[:-1]] = 0.0  # no gap across two labels
+    widest = np.maximum.reduceat(np.concatenate([inner, [0.0]]), first) if len(a) else np.zeros(0)
+    wrap = a[first] + 2 * np.pi - a[last]
+    arcs = np.zeros(count)
+    arcs[lab[first]] = np.where(last > first, 2 * np.pi - np.maximum(widest, wrap), 0.0)
+    return arcs
 
 
 def _arc_of_normals(mesh: Mesh, facets: np.ndarray, axis: np.ndarray) -> float:
@@ -496,6 +517,13 @@ def _best_centre(q: np.ndarray, m: np.ndarray, weight: np.ndarray, params: HoleP
     agree = (off <= 0.03 * rho[:, None] + params.absolute_tolerance) & (np.abs(along - rho[:, None]) <= 0.1 * rho[:, None])
     score = agree @ weight[judges]
     b = int(np.argmax(score))
+    agreeing = mj[agree[b]]
+    if len(agreeing) < 3:
+        return None
+    angles = np.sort(np.arctan2(agreeing[:, 1], agreeing[:, 0]))
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
+    if np.degrees(2 * np.pi - gaps.max()) < VOTE_SPREAD * params.report_coverage_deg:
+        return None  # the best centre has the normals of an arc only behind it: a fillet, a slot end
     return float(centre[b, 0]), float(centre[b, 1]), float(rho[b])
 
 
@@ -670,7 +698,7 @@ def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: i
 
 
 #: a cylinder is fitted to at most this many of a wall's vertices
-FIT_POINTS = 4000
+FIT_POINTS = 1500
 
 
 def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, float]:
