@@ -260,6 +260,117 @@ def test_teardrop_bore_is_its_circular_part():
     assert E.line_distance(bore.center, [15.0, 0.0, 15.0], bore.axis) < 0.05
 
 
+def open_channel(coverage_deg: float, radius: float = 4.0, height: float = 10.0, top_radius: float | None = None,
+                 size: float = 20.0) -> np.ndarray:
+    """(F, 3, 3) block [0, size]² x [0, height] with a vertical channel open to its +X face (a
+    U-channel on the section's outer loop): its centre `channel_centre` inside the block, its arc of
+    `coverage_deg` meeting the face on either side. The arc's vertices differ at the bottom (every
+    5°) and at the top (about 1.4 times as many, of `top_radius`, by default `radius`), and the wall's
+    facets join the two rings as they come along the arc (like the STL export of
+    V0_Extrusion_Drilling_Guide's Ø1.5 channels): the sections cut them at scattered distances
+    inside the circle, dense, with no three neighbours on it. Caps by ear clipping. Closed,
+    outward normals."""
+    centre = channel_centre(coverage_deg, radius, size)
+    bottom_n = max(1, round(coverage_deg / 5.0))
+    top_n = int(bottom_n * 1.4) + 1
+
+    def ring(n: int, r: float):
+        """The block's outline, material on its left, with the arc in n segments of radius r; and
+        each corner's place along the outline (the arc from 2 to 3)."""
+        half = math.acos((size - centre[0]) / r)  # where the circle meets the face
+        k = np.arange(n + 1)
+        angle = -half - (2 * math.pi - 2 * half) * k / n
+        arc = centre + r * np.column_stack([np.cos(angle), np.sin(angle)])
+        arc[[0, -1], 0] = size
+        outline = np.vstack([[0.0, 0.0], [size, 0.0], arc, [size, size], [0.0, size]])
+        return outline, np.r_[0.0, 1.0, 2.0 + k / n, 4.0, 5.0]
+
+    low, low_at = ring(bottom_n, radius)
+    high, high_at = ring(top_n, radius if top_radius is None else top_radius)
+    low3 = np.column_stack([low, np.zeros(len(low))])
+    high3 = np.column_stack([high, np.full(len(high), height)])
+    facets = []
+    i = j = 0
+    while i < len(low) or j < len(high):  # walk both rings along the outline
+        next_low = low_at[i + 1] if i + 1 < len(low) else 6.0
+        next_high = high_at[j + 1] if j + 1 < len(high) else 6.0
+        if next_low <= next_high and i < len(low):
+            facets.append([low3[i], low3[(i + 1) % len(low)], high3[j % len(high)]])
+            i += 1
+        else:
+            facets.append([low3[i % len(low)], high3[(j + 1) % len(high)], high3[j]])
+            j += 1
+    for outline, z, up in ((low, 0.0, False), (high, height, True)):
+        for a, b, c in _ear_clip(outline):
+            triangle = [[*outline[a], z], [*outline[b], z], [*outline[c], z]]
+            facets.append(triangle if up else triangle[::-1])
+    return np.array(facets, dtype=np.float64)
+
+
+def channel_centre(coverage_deg: float, radius: float = 4.0, size: float = 20.0) -> np.ndarray:
+    return np.array([size - radius * math.cos(math.radians(360.0 - coverage_deg) / 2), size / 2])
+
+
+def _ear_clip(polygon: np.ndarray) -> list[tuple[int, int, int]]:
+    """Counter-clockwise triangles (index triples) of a simple counter-clockwise polygon (n, 2)."""
+    left = list(range(len(polygon)))
+    triangles = []
+    while len(left) > 3:
+        p = polygon[left]
+        before, after = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+        for k in np.flatnonzero(_cross(p - before, after - p) > 1e-12):
+            a, b, c = before[k], p[k], after[k]
+            others = np.delete(p, [(k - 1) % len(p), k, (k + 1) % len(p)], axis=0)
+            inside = (_cross(b - a, others - a) >= 0) & (_cross(c - b, others - b) >= 0)
+            inside &= _cross(a - c, others - c) >= 0
+            if not inside.any():
+                triangles.append((left[k - 1], left[k], left[(k + 1) % len(left)]))
+                del left[k]
+                break
+        else:
+            raise ValueError("not a simple counter-clockwise polygon")
+    return triangles + [tuple(left)]
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """z of the cross product of 2-vectors (broadcast over leading axes)."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+@pytest.mark.parametrize("coverage, radius", [(275.0, 4.0), (300.0, 4.0), (275.0, 0.75)])
+def test_channel_open_to_the_outside_on_a_finely_cut_wall(coverage, radius):
+    """A ≥ 270° arc on the section's outer loop whose cut points scatter off the circle: one bore, its
+    whole depth, its arc (found through the corner circles at the scales of ARC_SCALES: the circles
+    through neighbouring corners miss it)."""
+    triangles = open_channel(coverage, radius)
+    assert _closed_and_outward(triangles)
+    bores = S.scan(triangles, SPACING, extra_directions=False).bores
+    assert len(bores) == 1
+    bore = bores[0]
+    assert np.array_equal(bore.axis, [0.0, 0.0, 1.0])
+    assert bore.diameter == pytest.approx(2 * radius, rel=0.01)
+    assert bore.depth == pytest.approx(10.0, abs=SPACING + 1e-9)
+    assert bore.coverage_deg == pytest.approx(coverage, abs=0.5)
+    assert bore.principal.partial_depth == 0.0
+    assert E.line_distance(bore.center, [*channel_centre(coverage, radius), 0.0], bore.axis) < 0.01
+
+
+def test_a_finely_cut_channel_needs_the_arc_scales(monkeypatch):
+    monkeypatch.setattr(S, "ARC_SCALES", ())
+    assert S.scan(open_channel(275.0), SPACING, extra_directions=False).bores == ()
+
+
+@pytest.mark.parametrize("coverage, radius, top_radius", [
+    (260.0, 4.0, None),  # under 270°
+    (266.0, 0.75, None),
+    (300.0, 4.0, 4.2),  # drafted by 1.1°: a cone
+])
+def test_a_narrower_or_drafted_channel_is_no_bore(coverage, radius, top_radius):
+    triangles = open_channel(coverage, radius, top_radius=top_radius)
+    assert _closed_and_outward(triangles)
+    assert S.scan(triangles, SPACING, extra_directions=False).bores == ()
+
+
 # --------------------------------------------------------------------------------------------------
 # evaluate
 

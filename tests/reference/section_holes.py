@@ -19,10 +19,17 @@ nor collinear with their neighbours. A plane sees a circle
 - whole: a clockwise (inner) loop with ≥ MIN_CORNERS corners on one least-squares circle within
   corner_tol (1 % of r + 0.01 mm), none more than MAX_CORNER_STEP_DEG from the next (a hexagonal nut
   trap is no circle);
-- interrupted: on any loop, the longest run of consecutive clockwise-turning corners (void inside
-  the circle) on one circle within corner_tol, covering ≥ MIN_ARC_DEG of arc: a bore cut open by a
-  slot, a bore opening into a cross bore, the round part of a teardrop or a D-hole. The coverage is
-  the arc between the run's end corners.
+- interrupted: on any loop, inner or outer, a run of consecutive clockwise-turning corners (void
+  inside the circle) on one circle within corner_tol, covering ≥ MIN_ARC_DEG of arc: a bore cut open
+  by a slot, a bore opening into a cross bore or out of the part (a U-channel on the outer loop), the
+  round part of a teardrop or a D-hole. Runs start from circles through three corners that agree
+  from corner to corner: the corner and its neighbours, and, for each scale s of ARC_SCALES (up to
+  1/ARC_SCALE_PERIMETERS of the loop), the corner and the corners s mm along the loop either side.
+  The scales are for walls whose facets join vertex rings of different tessellations (a ring with
+  extra vertices, as CAD exporters write them): the cut points are dense and scattered off the
+  circle by a few µm, no three neighbours give the circle, but corners a few tenths of r apart do.
+  A run grows along its circle as far as the corners stay on it (corner_tol) and go on clockwise;
+  the coverage is the arc between its end corners, trimmed to the cut points on the wall (below).
 
 and in both cases the cut facets are a cylinder's: either all parallel to the axis (within
 PARALLEL_DEG: a prism), or the end vertices of the cut edges lie on one circle within vertex_tol
@@ -30,7 +37,11 @@ PARALLEL_DEG: a prism), or the end vertices of the cut edges lie on one circle w
 radius from the vertices, which lie on the true surface even where the wall is tessellated in bands
 (rings each turned by half a segment from the last, whose cut points lie inside the circle by up to
 r·(1 − cos(π/2n))). The diameter is twice that vertex-circle radius (for a prism its farthest
-vertex: vertices a crossing surface adds on the flat sides lie inside).
+vertex: vertices a crossing surface adds on the flat sides lie inside). An arc is tested point by
+point (`_arc_walls`): a cut point is on the wall when its facet is parallel to the axis or its
+edge's end vertices lie on the vertex circle; the arc must start and end on the wall and have at
+most MAX_OFF_WALL_SHARE of its sweep off it (a tangent flat's cut edges, the small step where two
+faces of one wall meet in the plane). A cone, fillet or sphere slice has no point on the wall.
 
 Walls and bores. Circles on ≥ MIN_SEEN_PLANES consecutive planes with the same centre (0.02 mm +
 0.5 % of r) and radius (0.02 mm + 1 % of r) form a wall. A wall grows through the adjacent planes
@@ -53,14 +64,15 @@ dropped.
 Not seen: holes on any other axis, among them tilted holes tessellated in bands (no rulings) and
 holes within DISTINCT_DIRECTION_DEG of a cut direction but not on it; walls seen on fewer than two
 planes (shallower than about 0.2 mm at the default spacing); drafted walls whose vertex radii differ
-by more than vertex_tol; arcs under 270° (half-open slots, U-channels, the ends of obround slots);
-circles of fewer than 6 corners or steps over 45° (coarser than an octagon); walls whose vertices
-are off the cylinder and whose facets are not parallel to its axis.
+by more than vertex_tol; arcs under 270° (half-open slots, 180° U-channels, the ends of obround
+slots); circles of fewer than 6 corners or steps over 45° (coarser than an octagon); walls whose
+vertices are off the cylinder and whose facets are not parallel to its axis; arcs with more than
+MAX_OFF_WALL_SHARE of their sweep on other facets.
 
 Speed, measured on this 2-core machine (one process, while other jobs shared it): all 53 parts of
-../shared/models, X/Y/Z and the extra directions at the default 0.1 mm: 14.2 s of CPU (19 s wall);
-the slowest part, Foot_Rear_Right_FRS_x1 (36 480 facets, 8 directions), 1.3 s. Deterministic: the
-same mesh gives the same bores in the same order.
+../shared/models, X/Y/Z and the extra directions at the default 0.1 mm: 19.5 s of CPU (20 s wall),
+1.2 times as long as without the arc scales; the slowest part, B_Drive_Frame_Lower_x1 (8
+directions), 1.8 s. Deterministic: the same mesh gives the same bores in the same order.
 """
 
 from __future__ import annotations
@@ -86,6 +98,14 @@ ARC_SLACK_DEG = 0.5
 PARALLEL_DEG = 0.25
 #: the widest angle between consecutive corners of a circle (a hexagonal nut trap has 60°)
 MAX_CORNER_STEP_DEG = 45.0
+#: distances along a loop (mm) between the corners whose circles find arcs on finely cut walls
+ARC_SCALES = tuple(0.3 * 3.0**k for k in range(8))
+#: a scale is tried on loops at least this many times as long
+ARC_SCALE_PERIMETERS = 12.0
+#: at each scale, the circle of one corner per this share of the scale along the loop is tried
+ARC_SAMPLE_STEP = 1.0 / 3.0
+#: the largest share of an interrupted circle's arc on cut facets that are not its wall's
+MAX_OFF_WALL_SHARE = 0.1
 #: a wall is a circle seen on at least this many consecutive planes (one is a cone or sphere slice)
 MIN_SEEN_PLANES = 2
 TOUCH_GAP = 0.3
@@ -656,9 +676,12 @@ def _vertex_circles(sections: _Sections, point_idx: np.ndarray, starts: np.ndarr
 
 
 def _arc_circles(sections: _Sections, corner_idx, corner_start, exclude):
-    """Interrupted circles: runs of ≥ MIN_CORNERS consecutive clockwise-turning corners on one circle
-    covering ≥ MIN_ARC_DEG, on loops that are not full circles. Returns (plane, centre, radius,
-    coverage) arrays."""
+    """Interrupted circles on the loops (inner or outer) that are not full circles: runs of corners
+    on one circle found from corner circles (`_runs`: through each corner and its neighbours;
+    `_scale_runs`: through each corner and the corners ARC_SCALES mm along the loop either side),
+    grown along the circle (`_extend_runs`), then checked as a whole: the corners on one circle
+    (`_arcs`), the cut facets a cylinder's and the arc ≥ MIN_ARC_DEG (`_arc_walls`). One arc is kept
+    per loop and circle. Returns (plane, centre, radius, coverage) arrays."""
     counts = np.diff(corner_start)
     eligible = counts >= MIN_CORNERS
     eligible[exclude] = False
@@ -669,47 +692,286 @@ def _arc_circles(sections: _Sections, corner_idx, corner_start, exclude):
     idx, starts = _subgroups(corner_start, loops)
     p = sections.points[corner_idx[idx]]
     nxt, prv = _cyclic_next(starts), _cyclic_prev(starts)
-    centre, radius, clockwise, turn = _corner_circles(p[prv], p, p[nxt])
-    tol = 0.03 + 0.03 * radius
-    with np.errstate(invalid="ignore"):
-        linked = (
-            clockwise & clockwise[nxt]
-            & (_length(centre - centre[nxt]) <= tol)
-            & (np.abs(radius - radius[nxt]) <= tol)
-        )
-    first, count, group = _runs(linked, turn, starts)
-    if len(first) == 0:
+    centre, radius, clockwise = _circles_through(p[prv], p, p[nxt])
+    signed = _signed_turns(p[prv], p, p[nxt])
+    first, count, group = _runs(_linked(centre, radius, clockwise, nxt), np.abs(signed), starts)
+    runs = [(first, count, group, np.ones(len(first), dtype=np.int64))]
+    for first, count, group in _scale_runs(p, starts, nxt, signed):
+        runs.append((first, count, group, np.zeros(len(first), dtype=np.int64)))
+    # the same run found at several scales is grown and checked once
+    table = np.unique(np.column_stack([np.concatenate(column) for column in zip(*runs)]), axis=0)
+    if len(table) == 0:
         return nothing
+    first, count, group, reach = table.T
     run_loops = loops[group]
+    lo, n = corner_start[run_loops], counts[run_loops]
     for _ in range(2):
-        first, count = _extend_runs(sections, corner_idx, corner_start[run_loops], counts[run_loops], first, count)
-    corners, run_start = _cyclic_ranges(corner_start[run_loops], counts[run_loops], first, count)
+        first, count = _extend_runs(sections, corner_idx, lo, n, first, count, reach)
+        reach = np.ones_like(reach)
+    corners, run_start = _cyclic_ranges(lo, n, first, count)
     corners = corner_idx[corners]
-    centre, radius, coverage, ok = _arcs(sections.points[corners], run_start)
+    centre, _, _, ok = _arcs(sections.points[corners], run_start)
+    ends = corners[run_start[:-1]][ok], corners[run_start[1:] - 1][ok]
+    run_loops, centre = run_loops[ok], centre[ok]
+    if len(run_loops) == 0:
+        return nothing
     loop_lo = sections.loop_start[run_loops]
     loop_n = sections.loop_start[run_loops + 1] - loop_lo
-    raw_first = corners[run_start[:-1]] - loop_lo
-    raw_count = (corners[run_start[1:] - 1] - loop_lo - raw_first) % loop_n + 1
+    raw_first = ends[0] - loop_lo
+    raw_count = (ends[1] - loop_lo - raw_first) % loop_n + 1
     raw, raw_start = _cyclic_ranges(loop_lo, loop_n, raw_first, raw_count)
-    v_centre, v_radius, v_ok = _vertex_circles(sections, raw, raw_start)
-    ok &= v_ok & (_length(v_centre - centre) <= centre_tol(v_radius))
-    return [sections.loop_plane[run_loops[ok]], v_centre[ok], v_radius[ok], np.minimum(coverage[ok], 360.0)]
+    v_centre, v_radius, coverage, ok = _arc_walls(sections, raw, raw_start, centre)
+    ok &= _length(v_centre - centre) <= centre_tol(v_radius)
+    keep = _one_arc_per_circle(run_loops, v_centre, v_radius, coverage, ok)
+    return [sections.loop_plane[run_loops[keep]], v_centre[keep], v_radius[keep], np.minimum(coverage[keep], 360.0)]
 
 
-def _extend_runs(sections: _Sections, corner_idx, loop_lo, loop_n, first, count):
-    """Grow each run by the corner before and the corner after it when that corner lies on the run's
-    circle (corner_tol) a clockwise step of ≤ MAX_CORNER_STEP_DEG away: an arc's end corner on a wall
-    facet cut mid-way by another surface links to no corner circle. Returns the new (first, count)."""
+def _circles_through(before: np.ndarray, at: np.ndarray, after: np.ndarray):
+    """Circle through each corner and two others, one before and one after it (k, 2 each). Returns
+    centre (k, 2), radius (k,) (inf for collinear points), clockwise (k,) bool: before → at → after
+    turns clockwise."""
+    a, b = before - at, after - at
+    aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.stack([b[:, 1] * aa - a[:, 1] * bb, a[:, 0] * bb - b[:, 0] * aa], axis=1) / (2.0 * cross[:, None])
+    radius = _length(offset)
+    radius[~np.isfinite(radius)] = np.inf
+    return at + offset, radius, cross > 0
+
+
+def _signed_turns(before: np.ndarray, at: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """(k,) turning angle of the polyline before → at → after at each corner, rad, counter-clockwise
+    positive."""
+    incoming, outgoing = at - before, after - at
+    cross = incoming[:, 0] * outgoing[:, 1] - incoming[:, 1] * outgoing[:, 0]
+    return np.arctan2(cross, (incoming * outgoing).sum(axis=1))
+
+
+def _linked(centre: np.ndarray, radius: np.ndarray, clockwise: np.ndarray, nxt: np.ndarray,
+            at=slice(None)) -> np.ndarray:
+    """The corner circles (centre, radius, clockwise: arrays over corners) of each corner `at` and of
+    the next one (`nxt`, one per corner `at`) both turn clockwise (void inside) and agree in centre
+    and radius within 0.03 mm + 3 % of r."""
+    tol = 0.03 + 0.03 * radius[at]
+    with np.errstate(invalid="ignore"):
+        return (
+            clockwise[at] & clockwise[nxt]
+            & (_length(centre[at] - centre[nxt]) <= tol)
+            & (np.abs(radius[at] - radius[nxt]) <= tol)
+        )
+
+
+def _runs(linked: np.ndarray, turn: np.ndarray, starts: np.ndarray):
+    """Candidate arcs from the circles through neighbouring corners: runs of `_linked_runs` long
+    enough and turning far enough (`turn` (n,) each corner's turning angle, rad). Returns first (k,)
+    position in its group of each run's first corner, count (k,) corners, group (k,)."""
+    head, size, group = _linked_runs(linked, starts)
+    turned = _cyclic_sum(turn, starts, group, head, size)
+    keep = (size >= MIN_CORNERS - 2) & (turned * (size + 1) / size >= math.radians(MIN_ARC_DEG - 30))
+    n = np.diff(starts)[group]
+    return ((head - 1) % n)[keep], np.minimum(size + 2, n)[keep], group[keep]
+
+
+def _linked_runs(linked: np.ndarray, starts: np.ndarray):
+    """Maximal runs of `linked` elements (linked[i]: element i agrees with the next), cyclic within
+    each group (offsets `starts`). Groups linked all round are left out (their loops were tried as
+    full circles). Returns head (k,) position in its group of each run's first element, size (k,)
+    its elements (≥ 2: elements head … head + size − 1 agree), group (k,)."""
+    counts = np.diff(starts)
+    group = np.repeat(np.arange(len(counts)), counts)
+    pos = np.arange(starts[-1]) - starts[group]
+    big = np.iinfo(np.int64).max
+    first_break = np.minimum.reduceat(np.where(linked, big, pos), starts[:-1])
+    broken = first_break != big
+    shift = np.where(broken, first_break + 1, 0)[group]
+    rotated = starts[group] + (pos - shift) % counts[group]
+    order = np.empty_like(rotated)
+    order[rotated] = np.arange(len(rotated))
+    link_r, group_r = linked[order], group[order]
+    run_start = np.r_[True, ~link_r[:-1]] | np.r_[True, group_r[1:] != group_r[:-1]]
+    run = np.cumsum(run_start) - 1
+    size = np.bincount(run)
+    head = order[run_start] - starts[group_r[run_start]]
+    run_group = group_r[run_start]
+    keep = broken[run_group] & (size >= 2)
+    return head[keep], size[keep], run_group[keep]
+
+
+def _scale_runs(p: np.ndarray, starts: np.ndarray, nxt: np.ndarray, signed: np.ndarray):
+    """Candidate arcs from the circles through corners and the corners `scale` mm along the loop
+    either side, for each scale of ARC_SCALES at most 1/ARC_SCALE_PERIMETERS of the loop.
+
+    The circle through a corner and its neighbours is only as good as their spacing allows: where a
+    wall's facets join vertex rings of different tessellations (a ring with extra vertices, or one
+    turned against the other), the cut points are dense and lie off the circle by a few µm, the
+    circles of neighbouring corners scatter and their runs stay short. Corners a few tenths of r
+    apart give the circle whatever the spacing (its error is about the points' scatter times
+    r / sagitta).
+
+    Only corners on stretches of the loop turning clockwise by ≥ MIN_ARC_DEG − 2·MAX_CORNER_STEP_DEG
+    net are tried (an arc's corners turn by its sweep less a step at either end), and at each scale
+    only the first of them in every ARC_SAMPLE_STEP·scale mm along the loop. A run is the corners
+    from the first to the last middle corner of consecutive linked circles: the corners out to the
+    circles' outer ones may lie on the arc too, or past its end (`_extend_runs` decides).
+
+    Args:
+        p: (n, 2) corners, grouped by loop (offsets `starts`); nxt: their cyclic successors; signed:
+            (n,) their turning angles, rad, counter-clockwise positive.
+
+    Returns a list of (first, count, group) arrays, one per scale that found runs: position in its
+    group of each run's first corner, its corner count and its group.
+    """
+    counts = np.diff(starts)
+    group = np.repeat(np.arange(len(counts)), counts)
+    step = _length(p[nxt] - p)
+    perimeter = np.add.reduceat(step, starts[:-1])
+    before = np.cumsum(step) - step
+    along = before - before[starts[:-1]][group]
+    # a key increasing along every loop and from loop to loop, for searchsorted
+    offset = np.r_[0.0, np.cumsum(perimeter + 1.0)[:-1]]
+    key = along + offset[group]
+    need = math.radians(MIN_ARC_DEG - 2 * MAX_CORNER_STEP_DEG)
+    turning = np.flatnonzero(_on_clockwise_stretch(signed, starts, need))
+    # the tried corners by loop: their rank among the loop's tried corners, and how many it has
+    t_group = group[turning]
+    t_count = np.bincount(t_group, minlength=len(counts))
+    t_rank = np.arange(len(turning)) - (np.cumsum(t_count) - t_count)[t_group]
+    t_pos = turning - starts[t_group]
+    gap = np.r_[True, (np.diff(turning) != 1) | (np.diff(t_group) != 0)]
+    runs = []
+    for scale in ARC_SCALES:
+        long = perimeter[t_group] >= ARC_SCALE_PERIMETERS * scale
+        if not long.any():
+            break
+        cell = np.floor(along[turning] / (ARC_SAMPLE_STEP * scale)).astype(np.int64)
+        new_cell = gap | np.r_[True, np.diff(cell) != 0]
+        pick = np.flatnonzero(long & new_cell)
+        if len(pick) < 2:
+            continue
+        at, g = turning[pick], t_group[pick]
+        sample_starts = np.r_[0, np.flatnonzero(np.diff(g)) + 1, len(pick)]
+        following = pick[_cyclic_next(sample_starts)]
+        # consecutive samples on one unbroken stretch of tried corners
+        n_loop, t_loop = counts[g], t_count[g]
+        unbroken = (t_rank[following] - t_rank[pick]) % t_loop == (t_pos[following] - t_pos[pick]) % n_loop
+        behind = _along_index(key, offset[g], along[at] - scale, perimeter[g], starts[g], starts[g + 1], -1)
+        ahead = _along_index(key, offset[g], along[at] + scale, perimeter[g], starts[g], starts[g + 1], 1)
+        centre, radius, clockwise = _circles_through(p[behind], p[at], p[ahead])
+        linked = unbroken & _linked(centre, radius, clockwise, _cyclic_next(sample_starts))
+        head, size, sub_group = _linked_runs(linked, sample_starts)
+        if len(head) == 0:
+            continue
+        s_lo, s_n = sample_starts[sub_group], np.diff(sample_starts)[sub_group]
+        first_sample, last_sample = s_lo + head, s_lo + (head + size - 1) % s_n
+        run_group = g[first_sample]
+        lo, n = starts[run_group], counts[run_group]
+        first = at[first_sample] - lo
+        count = (at[last_sample] - lo - first) % n + 1
+        # net clockwise turning from the first circle's corner behind to the last one's ahead
+        span_first = behind[first_sample] - lo
+        span = (ahead[last_sample] - lo - span_first) % n + 1
+        net = -_cyclic_sum(signed, starts, run_group, (span_first + 1) % n, np.maximum(span - 2, 0))
+        keep = (span >= MIN_CORNERS) & (count < n) & (net >= need)
+        if keep.any():
+            runs.append((first[keep], count[keep], run_group[keep]))
+    return runs
+
+
+def _on_clockwise_stretch(turn: np.ndarray, starts: np.ndarray, need: float) -> np.ndarray:
+    """(n,) bool: the corner lies on a stretch of consecutive corners of its loop (offsets `starts`;
+    at most twice round) whose turning angles `turn` (counter-clockwise positive) sum to ≤ −need."""
+    on = np.zeros(len(turn), dtype=bool)
+    loops = np.flatnonzero(np.add.reduceat(np.maximum(-turn, 0.0), starts[:-1]) >= need)
+    if len(loops) == 0:
+        return on
+    counts = np.diff(starts)[loops]
+    idx, _ = _cyclic_ranges(starts[loops], counts, np.zeros(len(loops), dtype=np.int64), 2 * counts)
+    group = np.repeat(np.arange(len(loops)), 2 * counts)
+    clockwise = -turn[idx]
+    after = np.cumsum(clockwise)
+    before = after - clockwise
+    base = before[np.r_[0, np.cumsum(2 * counts)[:-1]]][group]
+    after, before = after - base, before - base
+    # the most a stretch starting at or before / ending at or after each corner can turn clockwise
+    big = 2.0 * (np.abs(clockwise).sum() + 1.0)
+    shift = group * big
+    from_start = np.maximum.accumulate(shift - before) - shift
+    back = (len(loops) - 1 - group) * big
+    to_end = np.maximum.accumulate((after + back)[::-1])[::-1] - back
+    on[idx[from_start + to_end >= need]] = True
+    return on
+
+
+def _along_index(key, offset, at, perimeter, lo, hi, way: int) -> np.ndarray:
+    """Index of the first corner at or after (way 1) or the last at or before (way −1) distance `at`
+    along its loop (taken round the loop), `key` the corners' increasing distances along the loops
+    plus each loop's `offset`, the loop's corners lo … hi − 1."""
+    at = np.where(at >= perimeter, at - perimeter, np.where(at < 0, at + perimeter, at))
+    if way > 0:
+        found = np.searchsorted(key, offset + at, side="left")
+        return np.where(found >= hi, lo, found)
+    return np.searchsorted(key, offset + at, side="right") - 1
+
+
+def _cyclic_sum(values: np.ndarray, starts: np.ndarray, group: np.ndarray, first: np.ndarray, count: np.ndarray):
+    """(k,) sums of `count` consecutive `values` from position `first` of each `group` (offsets
+    `starts`), wrapping around."""
+    counts = np.diff(starts)
+    running = np.r_[0.0, np.cumsum(values)]
+    total = running[starts[1:]] - running[starts[:-1]]
+
+    def prefix(k):
+        n = counts[group]
+        return (k // n) * total[group] + running[starts[group] + k % n] - running[starts[group]]
+
+    return prefix(first + count) - prefix(first)
+
+
+def _extend_runs(sections: _Sections, corner_idx, loop_lo, loop_n, first, count, reach):
+    """Grow each run by the corners before and after it that lie on the run's circle (corner_tol)
+    and go on clockwise by steps of ≤ MAX_CORNER_STEP_DEG: by at most `reach` corners either way,
+    or (reach 0) as far as they do. An arc's end corner on a wall facet cut mid-way by another
+    surface links to no corner circle, and the corners near an arc's ends are at the centres of no
+    circles of a scale. Returns the new (first, count)."""
     corners, run_start = _cyclic_ranges(loop_lo, loop_n, first, count)
-    centre, radius, _ = fit_circles(sections.points[corner_idx[corners]], run_start)
-    ends = corners[run_start[:-1]], corners[run_start[1:] - 1]
-    before = loop_lo + (ends[0] - loop_lo - 1) % loop_n
-    after = loop_lo + (ends[1] - loop_lo + 1) % loop_n
-    grow_before = _continues(sections.points[corner_idx[before]], sections.points[corner_idx[ends[0]]], centre, radius)
-    grow_after = _continues(sections.points[corner_idx[ends[1]]], sections.points[corner_idx[after]], centre, radius)
-    grow_before &= count < loop_n
-    grow_after &= count + grow_before < loop_n
-    return (first - grow_before) % loop_n, count + grow_before + grow_after
+    with np.errstate(invalid="ignore"):
+        centre, radius, _ = fit_circles(sections.points[corner_idx[corners]], run_start)
+    reach = np.broadcast_to(np.asarray(reach, dtype=np.int64), first.shape)
+    unbounded = reach == 0
+    step = np.where(unbounded, 8, reach)
+    active = np.isfinite(radius)
+    while active.any():
+        room = np.where(active, loop_n - count, 0)
+        after = _continuation(sections, corner_idx, loop_lo, loop_n, centre, radius, first + count - 1,
+                              np.minimum(step, room), 1)
+        before = _continuation(sections, corner_idx, loop_lo, loop_n, centre, radius, first,
+                               np.minimum(step, room - after), -1)
+        first, count = (first - before) % loop_n, count + before + after
+        active &= unbounded & ((after == step) | (before == step)) & (count < loop_n)
+        step = 2 * step
+    return first, count
+
+
+def _continuation(sections: _Sections, corner_idx, loop_lo, loop_n, centre, radius, end, reach, way: int):
+    """(k,) how many corners in a row from position `end` of each loop (corner offsets `loop_lo`,
+    counts `loop_n`) going `way` (+1 ahead, −1 behind), at most `reach`, continue the arc (see
+    `_continues`)."""
+    grow = np.zeros(len(end), dtype=np.int64)
+    reach = np.broadcast_to(np.asarray(reach, dtype=np.int64), end.shape)
+    runs = np.flatnonzero(reach > 0)
+    if len(runs) == 0:
+        return grow
+    offsets = np.r_[0, np.cumsum(reach[runs])]
+    owner = np.repeat(np.arange(len(runs)), reach[runs])
+    k = np.arange(offsets[-1]) - offsets[owner]
+    run = runs[owner]
+    near = sections.points[corner_idx[loop_lo[run] + (end[run] + way * k) % loop_n[run]]]
+    far = sections.points[corner_idx[loop_lo[run] + (end[run] + way * (k + 1)) % loop_n[run]]]
+    earlier, later = (near, far) if way > 0 else (far, near)
+    on = _continues(earlier, later, centre[run], radius[run])
+    grow[runs] = np.minimum.reduceat(np.where(on, reach[run], k), offsets[:-1])
+    return grow
 
 
 def _continues(p: np.ndarray, q: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -754,50 +1016,98 @@ def _arcs(points: np.ndarray, starts: np.ndarray):
     return centre, radius, coverage, ok
 
 
-def _corner_circles(before: np.ndarray, at: np.ndarray, after: np.ndarray):
-    """Circle through each corner and its two neighbours (k, 2 each). Returns centre (k, 2),
-    radius (k,), clockwise (k,) bool (the loop turns clockwise there), turn (k,) turning angle, rad."""
-    a, b = before - at, after - at
-    aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
-    d = 2.0 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        offset = np.stack([b[:, 1] * aa - a[:, 1] * bb, a[:, 0] * bb - b[:, 0] * aa], axis=1) / d[:, None]
-    radius = _length(offset)
-    radius[~np.isfinite(radius)] = np.inf
-    incoming, outgoing = at - before, after - at
-    cross = incoming[:, 0] * outgoing[:, 1] - incoming[:, 1] * outgoing[:, 0]
-    turn = np.abs(np.arctan2(cross, (incoming * outgoing).sum(axis=1)))
-    return at + offset, radius, cross < 0, turn
+def _arc_walls(sections: _Sections, raw: np.ndarray, starts: np.ndarray, centre: np.ndarray):
+    """The cylinder behind each arc: groups (offsets `starts`) of the loop points `raw` from one end
+    corner of an arc to the other, `centre` (k, 2) the circle of its corners.
 
+    A cut point is on the wall when its facet is parallel to the axis (within PARALLEL_DEG) or both
+    end vertices of its edge lie on the vertex circle: within vertex_tol/2 of the radius of the
+    least-squares circle through the end vertices within vertex_tol of the median distance from
+    `centre`. The arc runs from its first to its last point on the wall, and passes when it sweeps
+    ≥ MIN_ARC_DEG (less ARC_SLACK_DEG) with ≤ MAX_OFF_WALL_SHARE of it between points off the wall
+    (a tangent flat's edges, a small step where two faces of the wall meet). A cone, fillet or sphere
+    slice has no points on the wall. When every facet is parallel to the axis (a prism) the vertex
+    circle is the least-squares circle of all end vertices and its radius the farthest vertex's,
+    as in `_vertex_circles`.
 
-def _runs(linked: np.ndarray, turn: np.ndarray, starts: np.ndarray):
-    """Candidate arcs: maximal runs of linked corner circles (cyclic within each group of corners,
-    offsets `starts`) long enough and turning far enough. Loops linked all round are left out (they
-    were tried as full circles). Returns first (k,) position in its group of each run's first
-    corner, count (k,) corners, group (k,)."""
+    Returns centre (k, 2) and radius (k,) of the vertex circle, coverage (k,) degrees, ok (k,).
+    """
     counts = np.diff(starts)
     group = np.repeat(np.arange(len(counts)), counts)
-    pos = np.arange(starts[-1]) - starts[group]
+    ends = np.stack([sections.end_a[raw], sections.end_b[raw]], axis=1)  # (n, 2, 2)
+    parallel = sections.tilt[raw] <= math.sin(math.radians(PARALLEL_DEG))
+    prism = np.minimum.reduceat(parallel, starts[:-1]).astype(bool)
+
+    def distances(c):
+        return np.linalg.norm(ends - c[group][:, None, :], axis=2)  # (n, 2)
+
+    distance = distances(centre)
+    middle = _group_medians(distance.ravel(), np.repeat(group, 2), len(counts))
+    tol = vertex_tol(middle)[group]
+    near = (np.abs(distance - middle[group][:, None]) <= tol[:, None]).all(axis=1)
+    fit_from = np.where(prism[group], True, near)
+    v_centre, v_radius = centre.copy(), middle.copy()
+    fitted = np.bincount(group[fit_from], minlength=len(counts)) >= 2
+    chosen = fit_from & fitted[group]
+    if chosen.any():
+        kept = np.flatnonzero(chosen)
+        sub_starts = np.r_[0, np.cumsum(np.bincount(group[kept], minlength=len(counts))[fitted])]
+        c, r, _ = fit_circles(ends[kept].reshape(-1, 2), 2 * sub_starts)
+        v_centre[fitted], v_radius[fitted] = c, r
+    fitted &= np.isfinite(v_radius)
+    v_centre[~fitted], v_radius[~fitted] = centre[~fitted], middle[~fitted]
+    distance = distances(v_centre)
+    farthest = np.maximum.reduceat(distance.max(axis=1), starts[:-1])
+    v_radius = np.where(prism, farthest, v_radius)
+    tol = vertex_tol(v_radius)[group]
+    on_wall = parallel | (np.abs(distance - v_radius[group][:, None]) <= tol[:, None] / 2).all(axis=1)
+    # clockwise steps between consecutive points about the vertex circle's centre
+    rel = sections.points[raw] - v_centre[group]
+    angle = np.arctan2(rel[:, 1], rel[:, 0])
+    step = np.r_[(angle[:-1] - angle[1:] + np.pi) % (2 * np.pi) - np.pi, 0.0]
+    pos = np.arange(len(raw)) - starts[group]
     big = np.iinfo(np.int64).max
-    first_break = np.minimum.reduceat(np.where(linked, big, pos), starts[:-1])
-    broken = first_break != big
-    shift = np.where(broken, first_break + 1, 0)[group]
-    rotated = starts[group] + (pos - shift) % counts[group]
-    order = np.empty_like(rotated)
-    order[rotated] = np.arange(len(rotated))
-    link_r, turn_r, group_r = linked[order], turn[order], group[order]
-    run_start = np.r_[True, ~link_r[:-1]] | np.r_[True, group_r[1:] != group_r[:-1]]
-    run = np.cumsum(run_start) - 1
-    size = np.bincount(run)
-    turned = np.bincount(run, weights=turn_r)
-    head = order[run_start] - starts[group_r[run_start]]
-    run_group = group_r[run_start]
-    keep = (
-        (size >= MIN_CORNERS - 2) & broken[run_group]
-        & (turned * (size + 1) / size >= math.radians(MIN_ARC_DEG - 30))
-    )
-    n = counts[run_group]
-    return ((head - 1) % n)[keep], np.minimum(size + 2, n)[keep], run_group[keep]
+    first = np.minimum.reduceat(np.where(on_wall, pos, big), starts[:-1])
+    last = np.maximum.reduceat(np.where(on_wall, pos, -1), starts[:-1])
+    inside = (pos >= first[group]) & (pos < last[group])  # steps from a point to the next, trimmed
+    next_on = np.r_[on_wall[1:], False]
+
+    def swept(steps):
+        return np.degrees(np.bincount(group, weights=np.where(steps, step, 0.0), minlength=len(counts)))
+
+    coverage, off = swept(inside), swept(inside & ~(on_wall & next_on))
+    ok = fitted & (last > first) & (coverage >= MIN_ARC_DEG - ARC_SLACK_DEG) & (off <= MAX_OFF_WALL_SHARE * coverage)
+    return v_centre, v_radius, coverage, ok
+
+
+def _group_medians(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(G,) lower median of the `values` of each group (every group non-empty)."""
+    order = np.lexsort((values, group))
+    counts = np.bincount(group, minlength=n_groups)
+    first = np.r_[0, np.cumsum(counts)[:-1]]
+    return values[order][first + (counts - 1) // 2]
+
+
+def _one_arc_per_circle(loop: np.ndarray, centre: np.ndarray, radius: np.ndarray, coverage: np.ndarray, ok: np.ndarray):
+    """Sorted indices of the `ok` arcs to keep: of those on one loop with the same circle (centres
+    within centre_tol, radii within radius_tol: two ≥ 270° arcs of one circle overlap, so they are
+    one arc found at several scales) the widest, the first on ties."""
+    candidates = np.flatnonzero(ok)
+    order = candidates[np.lexsort((candidates, -coverage[candidates], loop[candidates]))]
+    kept: list[int] = []
+    same_loop: list[int] = []
+    for i in order:
+        if same_loop and loop[same_loop[0]] != loop[i]:
+            same_loop = []
+        r = radius[i]
+        if not any(
+            np.linalg.norm(centre[k] - centre[i]) <= centre_tol(max(radius[k], r))
+            and abs(radius[k] - r) <= radius_tol(max(radius[k], r))
+            for k in same_loop
+        ):
+            kept.append(int(i))
+            same_loop.append(int(i))
+    return np.array(sorted(kept), dtype=np.int64)
 
 
 # --------------------------------------------------------------------------------------------------
