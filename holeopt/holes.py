@@ -203,7 +203,11 @@ def find_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> HoleSearch:
     surface = _Surface(mesh)
     walls = _merge_pieces(mesh, surface, walls, params)
     holes = [w for w in walls if w.coverage_deg >= params.min_coverage_deg]
-    narrow = [w for w in walls if params.report_coverage_deg <= w.coverage_deg < params.min_coverage_deg]
+    in_holes = np.zeros(len(mesh.faces), dtype=bool)
+    for w in holes:
+        in_holes[w.facets] = True
+    narrow = [w for w in walls if params.report_coverage_deg <= w.coverage_deg < params.min_coverage_deg
+              and not in_holes[w.facets].any()]
     grouped = _group_steps(surface, holes, params)
     grouped.sort(key=lambda group: int(min(w.facets.min() for w in group)))
     for group in grouped:
@@ -372,8 +376,9 @@ def _walls_along(mesh: Mesh, axis: np.ndarray, smooth: _Smooth, claimed: np.ndar
                 break
             centre, radius, members = circle
             found = _verify(mesh, members, (axis, centre, radius), claimed, params)
-            for wall in found:
-                claimed[wall.facets] = True
+            for wall in found:  # a narrow wall leaves its facets to the other axes (a short arc fits many circles)
+                if wall.coverage_deg >= params.min_coverage_deg:
+                    claimed[wall.facets] = True
             walls.extend(found)
             patch = patch[~np.isin(patch, members) & ~claimed[patch]]
             if _arc_of_normals(mesh, patch, axis) < VOTE_SPREAD * params.report_coverage_deg:
