@@ -4,12 +4,21 @@ The chunk boundaries depend only on the layer count (`layer_chunks`), never on t
 workers, and every chunk is computed by the same function whether in a worker or in this process,
 so the output is byte-identical for any number of jobs. Workers are forked, so they inherit the
 (large, read-only) input instead of receiving it pickled; only each chunk's result is pickled back.
+
+Workers never outlive the command: on Linux each asks the kernel for SIGKILL when its parent dies
+(prctl PR_SET_PDEATHSIG, so a SIGKILL or SIGTERM of the parent takes them along), and exits at once if
+the parent is already gone (the race between fork and prctl). They ignore SIGINT: Ctrl-C reaches the
+whole foreground process group, and only the parent should answer it (one line, no tracebacks from
+every worker); the parent then kills them.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -65,11 +74,15 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
             yield func(shared, lo, hi)
         return
     _SHARED = (func, shared)
+    finished = False
     try:
         yield from pool.map(_run_chunk, chunks)
+        finished = True
     except BrokenProcessPool:
         raise UserError("a worker process died (out of memory?); try STL2GCODE_JOBS=1") from None
     finally:
+        if not finished:  # an error, Ctrl-C or a consumer that stopped early: running chunks are not waited for
+            _kill_workers(pool)
         pool.shutdown(wait=True, cancel_futures=True)  # on an error: no more chunks started
         _SHARED = None
 
@@ -80,9 +93,36 @@ def _fork_pool(jobs: int) -> ProcessPoolExecutor | None:
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods() or _SHARED is not None:
         return None
     try:
-        return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"))
+        return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_worker_init, initargs=(os.getpid(),))
     except (OSError, NotImplementedError, ImportError):
         return None
+
+
+#: prctl option: the signal the kernel sends this process when its parent dies (linux/prctl.h)
+PR_SET_PDEATHSIG = 1
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each forked worker: die with the parent, leave Ctrl-C to the parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the parent still kills its workers on errors
+            pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    """SIGKILL the pool's workers (they hold no state worth saving; the results are discarded)."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            process.kill()
+        except (OSError, ValueError, AttributeError):
+            pass
 
 
 def _run_chunk(chunk: tuple[int, int]) -> Any:
