@@ -79,24 +79,58 @@ def _clean_env() -> dict:
 
 def run(command: str, args: Sequence[str], timeout: float = 600.0) -> subprocess.CompletedProcess:
     """Run `command args…`; Stl2GcodeError on a missing program, a timeout or a non-zero exit
-    (the reason is the last line of stderr, which is stl2gcode's one-line error)."""
+    (the reason is the last line of stderr, which is stl2gcode's one-line error).
+
+    stl2gcode runs in a process group of its own (a new session on POSIX), and on a timeout or any
+    other way out of here the whole group is killed: its forked layer workers too, not only the
+    direct child."""
     argv = [command, *args]
+    group = {"start_new_session": True} if os.name == "posix" else \
+        {"creationflags": getattr(subprocess, "CREATE_NEW_PROCESS_GROUP", 0)}
     try:
-        proc = subprocess.run(argv, capture_output=True, timeout=timeout, env=_clean_env(),
-                              stdin=subprocess.DEVNULL, encoding="utf-8", errors="replace")
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_clean_env(),
+                                stdin=subprocess.DEVNULL, encoding="utf-8", errors="replace", **group)
     except FileNotFoundError:
         raise Stl2GcodeError(f"cannot run {command}: not found") from None
     except PermissionError:
         raise Stl2GcodeError(f"cannot run {command}: not executable") from None
-    except subprocess.TimeoutExpired:
-        raise Stl2GcodeError(f"stl2gcode did not finish within {timeout:.0f} s") from None
     except OSError as exc:
         raise Stl2GcodeError(f"cannot run {command}: {exc}") from None
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        kill_group(proc)
+        raise Stl2GcodeError(f"stl2gcode did not finish within {timeout:.0f} s") from None
+    except BaseException:
+        kill_group(proc)
+        raise
     if proc.returncode != 0:
-        lines = [l for l in (proc.stderr or "").strip().splitlines() if l.strip()]
+        lines = [l for l in (stderr or "").strip().splitlines() if l.strip()]
         reason = lines[-1] if lines else f"exit status {proc.returncode}"
         raise Stl2GcodeError(f"stl2gcode failed: {reason}")
-    return proc
+    return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
+
+
+def kill_group(proc: subprocess.Popen) -> None:
+    """Kill `proc` and every process of its group (its session on POSIX, its tree on Windows), then reap it."""
+    if os.name == "posix":
+        import signal
+
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    else:  # pragma: no cover - Windows
+        subprocess.run(["taskkill", "/F", "/T", "/PID", str(proc.pid)], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, check=False)
+    try:
+        proc.kill()
+    except OSError:
+        pass
+    try:
+        proc.communicate(timeout=10)
+    except (subprocess.TimeoutExpired, ValueError, OSError):
+        pass
 
 
 def analyze(command: str, stl_path: str, extra_args: Sequence[str] = (), timeout: float = 600.0) -> dict:
