@@ -61,6 +61,9 @@ def run_analyze(args) -> int:
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
+    from plugin.options import check_command_outputs
+
+    check_command_outputs(args, {"--json": args.json})
     options = analyze_options_from(args)
     mesh = load_stl(args.stl)
     result = analyze(mesh, options)

@@ -107,3 +107,19 @@ def analysis_options_for(args, profile, d_max_default: float | None = None):
     if resolved.first_layer is None:
         resolved.first_layer = float(p.first_layer_height)
     return replace(analyze_options_from(resolved), orientation=parse_orient(getattr(args, "orient", "auto")))
+
+
+def command_inputs(args) -> dict:
+    """The input files a command's arguments name (label -> path), for `holeopt.fileio.check_outputs`."""
+    names = (("stl", "PART.stl"), ("model", "--model"), ("gcode", "GCODE"), ("requirements", "--requirements"),
+             ("profile", "--profile"), ("material", "--material"), ("prusaslicer_config", "--prusaslicer-config"),
+             ("summary_in", "--summary"))
+    return {label: getattr(args, attr) for attr, label in names if isinstance(getattr(args, attr, None), str)}
+
+
+def check_command_outputs(args, outputs: dict) -> None:
+    """Refuse, before any work, outputs that cannot be written, that are one of the command's inputs,
+    or that are the same file twice (see holeopt.fileio.check_outputs)."""
+    from holeopt.fileio import check_outputs
+
+    check_outputs(outputs, command_inputs(args))

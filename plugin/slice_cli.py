@@ -195,6 +195,9 @@ def run_slice(args) -> int:
         raise UserError(f"-o {args.output}: the output should be a .gcode file")
     if args.jobs is not None and args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: give at least 1 (1 = plan the layers in this process)")
+    from plugin.options import check_command_outputs
+
+    check_command_outputs(args, {"-o": args.output, "--summary": args.summary})
     overrides = list(args.overrides) + ([f"print.support={args.support}"] if getattr(args, "support", None) else [])
     profile = load_profile(args.profile, args.material, overrides, args.prusaslicer_config)
     options = analysis_options_for(args, profile)

@@ -162,6 +162,9 @@ def add_arguments(parser) -> None:
 
 
 def run_twin(args) -> int:
+    from holeopt.fileio import check_outputs
+
+    check_outputs({"--json": args.json}, {"FILE.gcode": args.gcode, "--summary": args.summary, "--model": args.model})
     summary = None
     if args.summary:
         if not os.path.isfile(args.summary):

@@ -589,8 +589,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run_export_3mf(args) -> int:
     if not args.output.lower().endswith(".3mf"):
         raise UserError(f"-o {args.output}: the output should be a .3mf file")
-    from plugin.options import analysis_options_for, load_profile_from
+    from plugin.options import analysis_options_for, check_command_outputs, load_profile_from
 
+    check_command_outputs(args, {"-o": args.output})
     profile = load_profile_from(args)
     options = analysis_options_for(args, profile)
     summary = export_3mf(args.stl, args.output, profile, options)
