@@ -17,6 +17,21 @@ from holeopt.errors import UserError
 WELD_RELATIVE_TOLERANCE = 1e-6
 #: a facet whose area is below this fraction of diag**2 counts as degenerate
 DEGENERATE_RELATIVE_AREA = 1e-12
+#: a part larger than this in any direction is refused: no printer is that big, the STL is in other units, mm
+MAX_PART_SIZE = 10_000.0
+#: record layout of a binary STL: normal, three corners (float32), attribute byte count
+_RECORD = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
+#: signatures of files that are often renamed to .stl by mistake -> what they are
+_NOT_STL = (
+    (b"\x89PNG\r\n\x1a\n", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"PK\x03\x04", "a ZIP archive (a 3MF project is one: open it in a slicer and export an STL)"),
+    (b"\x1f\x8b", "a gzip archive (unpack it first)"),
+    (b"%PDF", "a PDF document"),
+    (b"GCDE", "a binary G-code file"),
+    (b"\xff\xfe", "UTF-16 text (save it as an ASCII or binary STL)"),
+    (b"\xfe\xff", "UTF-16 text (save it as an ASCII or binary STL)"),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,21 +127,42 @@ def load_stl(path: str | os.PathLike) -> Mesh:
     path = os.fspath(path)
     data = read_input(path, "an STL file")
     triangles, stored_normals = parse_stl_bytes(data, path)
-    return mesh_from_triangles(triangles, source=path, stored_normals=stored_normals)
+    mesh = mesh_from_triangles(triangles, source=path, stored_normals=stored_normals)
+    check_size(mesh)
+    return mesh
+
+
+def check_size(mesh: Mesh) -> None:
+    """UserError for a part larger than MAX_PART_SIZE in some direction: an STL in other units than mm
+    (or garbage coordinates), refused before any stage spends minutes and gigabytes on it."""
+    lo, hi = mesh.bbox
+    size = float((hi - lo).max())
+    if size > MAX_PART_SIZE:
+        raise UserError(f"{mesh.source or 'mesh'}: the part is {size:.3g} mm across, more than {MAX_PART_SIZE / 1000:g} m; "
+                        "is the STL in other units than millimetres (micrometres, or scaled by mistake)? scale it to mm")
 
 
 def parse_stl_bytes(data: bytes, label: str = "<stl>") -> tuple[np.ndarray, np.ndarray]:
-    """Parse STL bytes. Returns (triangles (F, 3, 3) float64, stored normals (F, 3) float64)."""
+    """Parse STL bytes. Returns (triangles (F, 3, 3) float64, stored normals (F, 3) float64).
+
+    ASCII when the text (after an optional UTF-8 byte-order mark and blanks) starts with "solid" and
+    holds no NUL byte; otherwise binary, whose facet count must match the file size exactly (a count
+    that disagrees is an error saying which way: a truncated file or one with more data than facets).
+    Files that are something else renamed (PNG, ZIP, UTF-16 text, ...) are named as such.
+    """
     if len(data) == 0:
         raise UserError(f"{label}: file is empty; it is not an STL")
-    if _looks_binary(data):
-        count = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0])
-        record = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attr", "<u2")])
-        records = np.frombuffer(data, dtype=record, count=count, offset=84)
-        triangles = records["vertices"].astype(np.float64)
-        normals = records["normal"].astype(np.float64)
+    for magic, what in _NOT_STL:
+        if data.startswith(magic):
+            raise UserError(f"{label}: not an STL file: it is {what}")
+    text = data[3:] if data.startswith(b"\xef\xbb\xbf") else data
+    sized = _binary_size_matches(data)
+    if text.lstrip()[:5].lower() == b"solid" and b"\x00" not in data and not sized:
+        triangles, normals = _parse_ascii(text, label)
+    elif sized or b"\x00" in data:
+        triangles, normals = _parse_binary(data, label)
     else:
-        triangles, normals = _parse_ascii(data, label)
+        raise UserError(f"{label}: not an STL file (text that does not start with 'solid', and not a binary STL)")
     if len(triangles) == 0:
         raise UserError(f"{label}: the STL has zero facets; export the part again")
     if not np.isfinite(triangles).all():
@@ -135,21 +171,31 @@ def parse_stl_bytes(data: bytes, label: str = "<stl>") -> tuple[np.ndarray, np.n
     return triangles, np.nan_to_num(normals)
 
 
-def _looks_binary(data: bytes) -> bool:
+def _binary_size_matches(data: bytes) -> bool:
+    return len(data) >= 84 and 84 + _RECORD.itemsize * int.from_bytes(data[80:84], "little") == len(data)
+
+
+def _parse_binary(data: bytes, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """Binary STL: 80-byte header, uint32 facet count, 50-byte records; the count must fit the size."""
     if len(data) < 84:
-        return False
-    count = int(np.frombuffer(data, dtype="<u4", count=1, offset=80)[0])
-    if 84 + 50 * count == len(data):
-        return True
-    head = data[:5].lower()
-    return head != b"solid" and len(data) >= 84 + 50 * count > 84
+        raise UserError(f"{label}: not an STL file ({len(data)} bytes: too short for a binary STL, and not ASCII 'solid ...')")
+    count = int.from_bytes(data[80:84], "little")
+    expected = 84 + _RECORD.itemsize * count
+    if expected != len(data):
+        held = (len(data) - 84) / _RECORD.itemsize
+        held_text = f"{held:.0f}" if held == int(held) else f"{held:.2f}"
+        if len(data) < expected:
+            raise UserError(f"{label}: binary STL header says {count} facets ({expected} bytes) but the file has "
+                            f"{len(data)} bytes, {held_text} facets: it is truncated; export or download it again")
+        raise UserError(f"{label}: binary STL header says {count} facets ({expected} bytes) but the file has "
+                        f"{len(data)} bytes, {held_text} facets' worth: the count or the file is wrong; export it again")
+    records = np.frombuffer(data, dtype=_RECORD, count=count, offset=84)
+    return records["vertices"].astype(np.float64), records["normal"].astype(np.float64)
 
 
 def _parse_ascii(data: bytes, label: str) -> tuple[np.ndarray, np.ndarray]:
     """ASCII STL (`solid … facet normal nx ny nz outer loop vertex x y z ×3 endloop endfacet … endsolid`),
     tokenised and converted in numpy (importing numpy-stl alone takes longer than this)."""
-    if not data.lstrip()[:5].lower() == b"solid":
-        raise UserError(f"{label}: not an STL file (neither binary STL nor ASCII 'solid ...')")
     tokens = np.array(data.lower().split())
     vertex = np.flatnonzero(tokens == b"vertex")
     normal = np.flatnonzero(tokens == b"normal")
@@ -197,6 +243,27 @@ def mesh_from_triangles(
         raise UserError(f"{source or 'mesh'}: all {len(faces)} facets are degenerate (zero area); the STL holds no solid")
     if (~valid).any():
         warnings.append(f"{int((~valid).sum())} degenerate facets (zero area) ignored")
+    duplicate = duplicate_facets(faces, ~repeated_vertex)
+    if duplicate.any():
+        warnings.append(f"{int(duplicate.sum())} duplicated facets (the same corners as an earlier facet) ignored")
+        valid &= ~duplicate
+    # corners only ignored facets use (a degenerate facet away from the part) would still count in the
+    # bounding box and the bed placement: such facets are collapsed onto a vertex of the part
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces[valid]] = True
+    stray = ~valid & ~used[faces].all(axis=1)
+    if stray.any():
+        faces = faces.copy()
+        faces[stray] = faces[np.flatnonzero(valid)[0], 0]
+        keep = np.zeros(len(vertices), dtype=bool)
+        keep[faces] = True
+        index = np.cumsum(keep) - 1
+        vertices, faces = vertices[keep], index[faces]
+        corners = vertices[faces]
+        cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        double_area = np.linalg.norm(cross, axis=1)
+        repeated_vertex |= stray
+    flat_sheet(vertices[np.unique(faces[valid])], source)
     normals = np.zeros_like(cross)
     normals[valid] = cross[valid] / double_area[valid, None]
     areas = np.where(valid, double_area / 2.0, 0.0)
@@ -208,7 +275,8 @@ def mesh_from_triangles(
         if disagree:
             warnings.append(f"{disagree} facets whose stored normal disagrees with their winding (winding used)")
 
-    edges, face_edges, edge_faces, edge_face_count, inconsistent = build_adjacency(faces, ~repeated_vertex)
+    takes_part = ~repeated_vertex & ~duplicate
+    edges, face_edges, edge_faces, edge_face_count, inconsistent = build_adjacency(faces, takes_part)
     open_edges = int((edge_face_count == 1).sum())
     nonmanifold = int((edge_face_count > 2).sum())
     if open_edges:
@@ -223,7 +291,7 @@ def mesh_from_triangles(
         warnings.append("the mesh is inside out (normals point inward); all facets flipped")
         faces = faces[:, [0, 2, 1]]
         normals = -normals
-        edges, face_edges, edge_faces, edge_face_count, inconsistent = build_adjacency(faces, ~repeated_vertex)
+        edges, face_edges, edge_faces, edge_face_count, inconsistent = build_adjacency(faces, takes_part)
 
     return Mesh(
         vertices=vertices,
@@ -238,6 +306,39 @@ def mesh_from_triangles(
         source=source,
         warnings=tuple(warnings),
     )
+
+
+def duplicate_facets(faces: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """(F,) bool: facets among `candidates` with the same three vertices (in any order or winding) as an
+    earlier candidate. A duplicated facet doubles the surface (twice the facet area, non-manifold edges,
+    every cut twice) and is ignored like a degenerate one."""
+    index = np.flatnonzero(candidates)
+    out = np.zeros(len(faces), dtype=bool)
+    if len(index) < 2:
+        return out
+    corners = np.sort(faces[index], axis=1)
+    if int(corners.max()) < 1 << 21:
+        key = (corners[:, 0] << 42) | (corners[:, 1] << 21) | corners[:, 2]
+        _, first = np.unique(key, return_index=True)
+    else:
+        _, first = np.unique(corners, axis=0, return_index=True)
+    out[index] = True
+    out[index[first]] = False
+    return out
+
+
+def flat_sheet(points: np.ndarray, source: str = "") -> None:
+    """UserError when the (P, 3) corners of the facets lie in one plane (a single triangle, a sheet):
+    such an STL encloses no volume and prints nothing."""
+    if len(points) >= 4:
+        centred = points - points.mean(axis=0)
+        _, singular, vt = np.linalg.svd(centred.T @ centred)
+        spread = np.abs(centred @ vt[-1]).max()
+        size = float(np.ptp(points, axis=0).max())
+        if spread > WELD_RELATIVE_TOLERANCE * size:
+            return
+    raise UserError(f"{source or 'mesh'}: every facet lies in one plane (a single triangle or a flat sheet): the STL "
+                    "encloses no volume; export the solid part")
 
 
 def weld(triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
