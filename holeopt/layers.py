@@ -72,6 +72,9 @@ DEFAULT_FIRST_LAYER = 0.2
 _TOL = 1e-9
 #: how many last layers of a zone an even re-split may span before the capped fallback
 _MAX_RESPLIT = 16
+#: a layer table may have at most this many layers (part height / smallest layer height, checked before
+#: planning): more is an STL in the wrong units or a layer height no printer makes, and would run for hours
+MAX_LAYERS = 100_000
 
 
 # --------------------------------------------------------------------------------------------
@@ -182,12 +185,23 @@ def uniform_layers(part_height: float, layer_height: float, first_layer_height: 
     rest = part_height - first
     if rest < MIN_LAYER_EPSILON:
         return LayerTable.from_tops([part_height])
+    check_layer_count(part_height, min(layer_height, first), "layer height")
     count = max(1, math.ceil(rest / layer_height - 1e-9))
     if count > 1 and rest - (count - 1) * layer_height < MIN_LAYER_EPSILON:
         count -= 1
     tops = first + layer_height * np.arange(0, count + 1, dtype=np.float64)
     tops[-1] = part_height
     return LayerTable.from_tops(tops)
+
+
+def check_layer_count(part_height: float, smallest: float, what: str = "minimum layer height") -> None:
+    """UserError before planning when `part_height` / `smallest` layer exceeds MAX_LAYERS."""
+    bound = part_height / smallest
+    if bound > MAX_LAYERS:
+        raise UserError(
+            f"the part is {part_height:.6g} mm tall: at a {what} of {smallest:g} mm that is up to {bound:.3g} layers, "
+            f"more than {MAX_LAYERS}; is the STL in other units than millimetres? scale it to mm, or use a larger {what}"
+        )
 
 
 def layer_counts(part_height: float, table: LayerTable, d_min: float) -> LayerCounts:
@@ -462,6 +476,9 @@ def hole_aware_layers(
     if abs(bed) > 1e-6:
         raise ValueError(f"mesh lowest point is at z = {bed}, not 0: use Mesh.transformed(rotation, rest_on_bed=True)")
     height = float(zhi[mesh.valid].max())
+    if not height > 0:
+        raise UserError("the part has no height in this orientation (every facet lies on the bed); it encloses no volume")
+    check_layer_count(height, min(d_min, first))
 
     # hole z-ranges and the facet sets of the cusp rule
     hole_index = [_facet_indices(h) for h in hole_facets]
