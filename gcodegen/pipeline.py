@@ -6,6 +6,7 @@ render, estimate the build time, write atomically.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -118,6 +119,39 @@ def machine_limits(profile: Profile) -> MachineLimits:
 
     known = {f.name for f in fields(MachineLimits)}
     return MachineLimits.from_mapping({k: v for k, v in dict(profile.limits).items() if k in known})
+
+
+def check_part_fits(mesh: Mesh, profile: Profile, orientation: tuple[float, float] | None = None) -> None:
+    """UserError, before any analysis, for a part that cannot print on the profile's printer whatever
+    its orientation: larger than the build volume's diagonal, or smaller than the nozzle. With a given
+    orientation (θx, θy in degrees, as --orient) the oriented part must fit the bed as `bed_placement` checks.
+
+    The part's diameter is at least its largest bounding-box side and its bounding-box diagonal / √3;
+    a part that fits in some orientation is at most the build volume's diagonal across.
+    """
+    lo, hi = mesh.bbox
+    size = hi - lo
+    p = profile.printer
+    bed = np.asarray(p.bed_size, dtype=float)
+    height = float(p.max_height)
+    across = max(float(size.max()), float(np.linalg.norm(size)) / math.sqrt(3.0))
+    room = float(np.sqrt(bed[0] ** 2 + bed[1] ** 2 + height ** 2))
+    dims = f"{size[0]:.4g} × {size[1]:.4g} × {size[2]:.4g} mm"
+    if across > room:
+        raise UserError(
+            f"the part is {dims} and cannot fit the bed of {p.name} ({bed[0]:g} × {bed[1]:g} mm, {height:g} mm high) "
+            "in any orientation; is the STL in other units than millimetres (inches, micrometres)? scale it to mm, "
+            "or choose a bigger printer (--profile)"
+        )
+    if float(size.max()) < float(p.nozzle_diameter):
+        raise UserError(
+            f"the part is {dims}: smaller than the {p.nozzle_diameter:g} mm nozzle, nothing of it can print; is the STL "
+            "in metres or inches? scale it to mm"
+        )
+    if orientation is not None:
+        from holeopt.orientation import rotation_matrix
+
+        bed_placement(mesh.transformed(rotation_matrix(*orientation)), profile)
 
 
 def bed_placement(oriented: Mesh, profile: Profile) -> np.ndarray:

@@ -137,12 +137,13 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     """
     from dataclasses import replace as dc_replace
 
-    from gcodegen.pipeline import make_gcode
+    from gcodegen.pipeline import check_part_fits, make_gcode
     from holeopt.analyze import analyze, reoriented, to_json
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
     mesh = load_stl(stl_path)
+    check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options)
     support = str(profile.print.support)
     every = orientation_candidates(analysis.orientation, limit=10**6) if options.orientation is None else []

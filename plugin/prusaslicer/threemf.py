@@ -553,7 +553,10 @@ def export_3mf(stl_path: str | os.PathLike, out_path: str | os.PathLike, profile
     from holeopt.fileio import atomic_write_bytes
     from holeopt.mesh import load_stl
 
+    from gcodegen.pipeline import check_part_fits
+
     mesh = load_stl(stl_path)
+    check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options)
     name = Path(os.fspath(stl_path)).stem
     project = build_project(

@@ -137,6 +137,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
     from holeopt.analyze import analyze
     from holeopt.fileio import atomic_write_bytes, atomic_write_text
     from holeopt.mesh import load_stl
+    from gcodegen.pipeline import check_part_fits
     from holeopt.progress import Progress
     from plugin.report import figures
     from plugin.report.html import render_html
@@ -146,6 +147,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
         raise UserError(f"-o {out_dir}: exists and is not a folder; give a folder for the report")
     with Progress("report", 13, enabled=progress) as bar:
         mesh = load_stl(stl_path)
+        check_part_fits(mesh, profile, options.orientation)
         analysis = analyze(mesh, options)
         bar.advance()
         cases = make_cases(analysis, layer_height)
