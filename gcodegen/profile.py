@@ -21,7 +21,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
 from holeopt.errors import UserError
 
@@ -30,8 +30,39 @@ FLAVORS = ("marlin2", "marlin", "klipper", "reprapfirmware")
 # ---------------------------------------------------------------------------------------------
 # schema: section -> key -> (type, default, constraint)
 #   types: "float", "int", "bool", "str", "float2", "float4"
-#   constraints: None, ">0", ">=0", "0..100", ("choice", (...))
+#   constraints: None, ">0", ">=0", "0..100", ("choice", (...)), Range(lo, hi, ...)
+# Limits on what reaches a printer live here (ranges) and in _check_consistency (between keys).
 # ---------------------------------------------------------------------------------------------
+
+
+class Range(NamedTuple):
+    """Allowed values lo ≤ v ≤ hi (lo < v when `open_low`); `zero_ok`: 0 is allowed too (0 = off / same as)."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    open_low: bool = False
+    zero_ok: bool = False
+
+    def allows(self, v: float) -> bool:
+        return (self.zero_ok and v == 0) or ((self.lo < v if self.open_low else self.lo <= v) and v <= self.hi)
+
+    def text(self) -> str:
+        low = f"above {self.lo:g}" if self.open_low else f"at least {self.lo:g}"
+        return f"{low} and at most {self.hi:g}{' ' + self.unit if self.unit else ''}" + (" (or 0)" if self.zero_ok else "")
+
+
+#: layer heights a printer can make, mm (below 10 µm is no FDM layer; the nozzle caps the top, see _check_consistency)
+LAYER_HEIGHT = Range(0.01, 2.0, "mm")
+#: feed rates, mm/s: slower than 1 mm/s is no print speed (F60); the top is the printer's limits.max_feedrate
+SPEED = Range(1.0, 10_000.0, "mm/s")
+#: hotend and bed temperatures, °C, whatever the material says (0: do not heat)
+HOTEND_TEMPERATURE = Range(0.0, 320.0, "°C")
+BED_TEMPERATURE = Range(0.0, 130.0, "°C")
+#: characters that end a line somewhere (str.splitlines' set: LF, CR, VT, FF, FS, GS, RS, NEL, LS, PS)
+LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+#: G-code templates: the settings whose text is G-code lines (every other string is one line)
+TEMPLATE_KEYS = ("printer.start_gcode", "printer.end_gcode")
 
 _GENERIC_START = """G28 ; home all axes
 G1 Z5 F600 ; lift nozzle
@@ -49,21 +80,21 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
     "printer": {
         "name": ("str", "Generic printer", None),
         "flavor": ("str", "marlin2", ("choice", FLAVORS)),
-        "bed_size": ("float2", (200.0, 200.0), ">0"),
-        "max_height": ("float", 200.0, ">0"),
-        "origin": ("float2", (0.0, 0.0), None),
-        "nozzle_diameter": ("float", 0.4, ">0"),
-        "filament_diameter": ("float", 1.75, ">0"),
-        "min_layer_height": ("float", 0.07, ">0"),
-        "max_layer_height": ("float", 0.3, ">0"),
-        "first_layer_height": ("float", 0.2, ">0"),
+        "bed_size": ("float2", (200.0, 200.0), Range(0.0, 2000.0, "mm", open_low=True)),
+        "max_height": ("float", 200.0, Range(0.0, 2000.0, "mm", open_low=True)),
+        "origin": ("float2", (0.0, 0.0), Range(-2000.0, 2000.0, "mm")),
+        "nozzle_diameter": ("float", 0.4, Range(0.1, 2.0, "mm")),
+        "filament_diameter": ("float", 1.75, Range(1.0, 3.5, "mm")),
+        "min_layer_height": ("float", 0.07, LAYER_HEIGHT),
+        "max_layer_height": ("float", 0.3, LAYER_HEIGHT),
+        "first_layer_height": ("float", 0.2, LAYER_HEIGHT),
         "relative_e": ("bool", False, None),
         "use_g0_travel": ("bool", False, None),
         "start_gcode": ("str", _GENERIC_START, None),
         "end_gcode": ("str", _GENERIC_END, None),
     },
     "limits": {
-        "max_feedrate": ("float4", (200.0, 200.0, 12.0, 120.0), ">0"),
+        "max_feedrate": ("float4", (200.0, 200.0, 12.0, 120.0), Range(0.0, 10_000.0, "mm/s", open_low=True)),
         "max_acceleration": ("float4", (1000.0, 1000.0, 200.0, 5000.0), ">0"),
         "print_acceleration": ("float", 1250.0, ">=0"),
         "retract_acceleration": ("float", 1250.0, ">=0"),
@@ -78,34 +109,34 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "emit_limits": ("bool", True, None),
     },
     "speeds": {
-        "external_perimeter": ("float", 25.0, ">0"),
-        "perimeter": ("float", 45.0, ">0"),
-        "internal_infill": ("float", 80.0, ">0"),
-        "solid_infill": ("float", 60.0, ">0"),
-        "top_solid_infill": ("float", 40.0, ">0"),
-        "support": ("float", 50.0, ">0"),
-        "skirt": ("float", 30.0, ">0"),
-        "bridge": ("float", 25.0, ">0"),
-        "travel": ("float", 150.0, ">0"),
-        "first_layer": ("float", 20.0, ">0"),
-        "z": ("float", 10.0, ">0"),
+        "external_perimeter": ("float", 25.0, SPEED),
+        "perimeter": ("float", 45.0, SPEED),
+        "internal_infill": ("float", 80.0, SPEED),
+        "solid_infill": ("float", 60.0, SPEED),
+        "top_solid_infill": ("float", 40.0, SPEED),
+        "support": ("float", 50.0, SPEED),
+        "skirt": ("float", 30.0, SPEED),
+        "bridge": ("float", 25.0, SPEED),
+        "travel": ("float", 150.0, SPEED),
+        "first_layer": ("float", 20.0, SPEED),
+        "z": ("float", 10.0, SPEED),
     },
     "retraction": {
-        "length": ("float", 0.8, ">=0"),
-        "speed": ("float", 35.0, ">0"),
-        "deretract_speed": ("float", 0.0, ">=0"),
-        "z_hop": ("float", 0.0, ">=0"),
+        "length": ("float", 0.8, Range(0.0, 20.0, "mm")),
+        "speed": ("float", 35.0, SPEED),
+        "deretract_speed": ("float", 0.0, SPEED._replace(zero_ok=True)),
+        "z_hop": ("float", 0.0, Range(0.0, 10.0, "mm")),
         "min_travel": ("float", 1.0, ">=0"),
         "retract_on_layer_change": ("bool", True, None),
     },
     "cooling": {
         "fan_speed": ("float", 100.0, "0..100"),
-        "disable_fan_first_layers": ("int", 1, ">=0"),
+        "disable_fan_first_layers": ("int", 1, Range(0, 100_000)),
         "min_layer_time": ("float", 8.0, ">=0"),
-        "min_print_speed": ("float", 10.0, ">0"),
+        "min_print_speed": ("float", 10.0, SPEED),
     },
     "print": {
-        "perimeters": ("int", 2, ">=0"),
+        "perimeters": ("int", 2, Range(0, 100)),
         "top_thickness": ("float", 0.8, ">=0"),
         "bottom_thickness": ("float", 0.6, ">=0"),
         "infill_density": ("float", 20.0, "0..100"),
@@ -113,33 +144,37 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "infill_angle": ("float", 45.0, None),
         "external_perimeters_first": ("bool", False, None),
         "seam": ("str", "aligned", None),
-        "extrusion_width": ("float", 0.45, ">0"),
-        "first_layer_width": ("float", 0.5, ">0"),
-        "skirt_loops": ("int", 1, ">=0"),
+        "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
+        "first_layer_width": ("float", 0.5, Range(0.05, 6.0, "mm")),
+        "skirt_loops": ("int", 1, Range(0, 100)),
         "skirt_distance": ("float", 3.0, ">=0"),
         "brim_width": ("float", 0.0, ">=0"),
-        "extrusion_multiplier": ("float", 1.0, ">0"),
+        "extrusion_multiplier": ("float", 1.0, Range(0.1, 2.0)),
         "support": ("str", "none", None),
-        "support_angle": ("float", 45.0, ">=0"),
+        "support_angle": ("float", 45.0, Range(0.0, 90.0, "°")),
         "support_z_gap": ("float", 0.2, ">=0"),
         "support_xy_gap": ("float", 0.6, ">=0"),
         "support_density": ("float", 20.0, "0..100"),
-        "support_interface_layers": ("int", 2, ">=0"),
+        "support_interface_layers": ("int", 2, Range(0, 100)),
         "support_interface_density": ("float", 70.0, "0..100"),
         "support_min_area": ("float", 0.5, ">=0"),
     },
     "material": {
         "name": ("str", "PLA", None),
-        "temperature": ("float", 210.0, ">=0"),
-        "first_layer_temperature": ("float", 215.0, ">=0"),
-        "bed_temperature": ("float", 60.0, ">=0"),
-        "first_layer_bed_temperature": ("float", 60.0, ">=0"),
+        "temperature": ("float", 210.0, HOTEND_TEMPERATURE),
+        "first_layer_temperature": ("float", 215.0, HOTEND_TEMPERATURE),
+        "bed_temperature": ("float", 60.0, BED_TEMPERATURE),
+        "first_layer_bed_temperature": ("float", 60.0, BED_TEMPERATURE),
         "density": ("float", 1.24, ">0"),
         "cost": ("float", 0.0, ">=0"),
     },
 }
 
 SECTIONS = tuple(SCHEMA)
+#: the first layer may be at most this fraction of the nozzle diameter
+FIRST_LAYER_NOZZLE_FRACTION = 0.8
+#: extrusion widths between these multiples of the nozzle diameter (and at least the layer they print)
+WIDTH_NOZZLE_RANGE = (0.5, 3.0)
 
 _TYPE_WORDS = {
     "float": "a number",
@@ -275,7 +310,7 @@ def _basic_string(s: str) -> str:
     for ch in s:
         if ch in _ESCAPES:
             out.append(_ESCAPES[ch])
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+        elif ord(ch) < 0x20 or 0x7F <= ord(ch) <= 0x9F or ch in "\u2028\u2029":
             out.append(f"\\u{ord(ch):04X}")
         else:
             out.append(ch)
@@ -299,7 +334,7 @@ def toml_literal(value: Any, multiline: bool = False) -> str:
             multiline
             and "\n" in value
             and "'''" not in value
-            and not any((ord(c) < 0x20 and c not in "\n\t") or ord(c) == 0x7F for c in value)
+            and not any((ord(c) < 0x20 and c not in "\n\t") or 0x7F <= ord(c) <= 0x9F or c in "\u2028\u2029" for c in value)
             and not value.endswith("'")
         ):
             return "'''\n" + value + "'''"
@@ -363,7 +398,7 @@ def _coerce(section: str, key: str, value: Any, where: str) -> Any:
     elif typ == "str":
         if not isinstance(value, str):
             raise bad()
-        out = value
+        out = _checked_text(dotted, value, where)
     else:
         n = 2 if typ == "float2" else 4
         if not isinstance(value, (list, tuple)) or len(value) != n:
@@ -377,9 +412,31 @@ def _coerce(section: str, key: str, value: Any, where: str) -> Any:
         raise UserError(f"{where}: {dotted} must not be negative, got {toml_literal(out)}")
     if constraint == "0..100" and any(not 0 <= v <= 100 for v in values):
         raise UserError(f"{where}: {dotted} must be between 0 and 100 (percent), got {toml_literal(out)}")
+    if isinstance(constraint, Range) and not all(constraint.allows(v) for v in values):
+        raise UserError(f"{where}: {dotted} must be {constraint.text()}, got {toml_literal(out)}")
     if isinstance(constraint, tuple) and constraint[0] == "choice" and out not in constraint[1]:
         raise UserError(f"{where}: {dotted} must be one of {', '.join(constraint[1])}, got {out!r}{_close(out, constraint[1])}")
     return out
+
+
+def _checked_text(dotted: str, value: str, where: str) -> str:
+    """A string setting as it may reach the G-code or a settings file: one line (no line break of any
+    kind, no control character) — or, for the G-code templates, lines ended by LF only (CRLF is taken as
+    LF; any other line break would end a G-code line where the template shows none)."""
+    template = dotted in TEMPLATE_KEYS
+    if template:
+        value = value.replace("\r\n", "\n")
+    for i, ch in enumerate(value):
+        code = ord(ch)
+        if ch == "\n" and template or ch == "\t":
+            continue
+        if ch in LINE_BREAKS or code < 0x20 or 0x7F <= code <= 0x9F:
+            kind = "a line break" if ch in LINE_BREAKS else "a control character"
+            line = value.count("\n", 0, i) + 1
+            at = f" on line {line}" if template else f" at character {i + 1}"
+            raise UserError(f"{where}: {dotted} contains {kind} (U+{code:04X}){at}; it would reach the G-code as a "
+                            f"{'line' if ch in LINE_BREAKS else 'command'} of its own: remove it")
+    return value
 
 
 def _merge_layer(data: dict[str, dict[str, Any]], layer: Mapping[str, Any], where: str) -> None:
@@ -409,6 +466,35 @@ def _check_consistency(data: Mapping[str, Mapping[str, Any]], where: str) -> Non
             f"{where}: printer.max_layer_height ({p['max_layer_height']}) exceeds printer.nozzle_diameter "
             f"({p['nozzle_diameter']}); layers thicker than the nozzle do not bond"
         )
+    nozzle = p["nozzle_diameter"]
+    if p["first_layer_height"] > FIRST_LAYER_NOZZLE_FRACTION * nozzle + 1e-9:
+        raise UserError(
+            f"{where}: printer.first_layer_height ({p['first_layer_height']:g}) must be at most "
+            f"{FIRST_LAYER_NOZZLE_FRACTION:g} × printer.nozzle_diameter ({nozzle:g}) = {FIRST_LAYER_NOZZLE_FRACTION * nozzle:g} mm; "
+            "a thicker first layer does not stick"
+        )
+    pr = data["print"]
+    for key, height_key in (("extrusion_width", "max_layer_height"), ("first_layer_width", "first_layer_height")):
+        low, high = max(WIDTH_NOZZLE_RANGE[0] * nozzle, p[height_key]), WIDTH_NOZZLE_RANGE[1] * nozzle
+        if not low - 1e-9 <= pr[key] <= high + 1e-9:
+            raise UserError(
+                f"{where}: print.{key} ({pr[key]:g}) must be between {low:g} and {high:g} mm: at least "
+                f"{WIDTH_NOZZLE_RANGE[0]:g} × printer.nozzle_diameter and printer.{height_key} ({p[height_key]:g}), "
+                f"at most {WIDTH_NOZZLE_RANGE[1]:g} × the nozzle ({nozzle:g})"
+            )
+    fx, fy, fz, fe = data["limits"]["max_feedrate"]
+    xy = math.hypot(fx, fy)
+    checks = [(f"speeds.{k}", v, xy, "the diagonal of limits.max_feedrate X, Y") for k, v in data["speeds"].items() if k != "z"]
+    checks += [("speeds.z", data["speeds"]["z"], fz, "limits.max_feedrate Z"),
+               ("cooling.min_print_speed", data["cooling"]["min_print_speed"], xy, "the diagonal of limits.max_feedrate X, Y"),
+               ("retraction.speed", data["retraction"]["speed"], fe, "limits.max_feedrate E"),
+               ("retraction.deretract_speed", data["retraction"]["deretract_speed"], fe, "limits.max_feedrate E")]
+    for key, value, top, what in checks:
+        if value > top + 1e-9:
+            raise UserError(
+                f"{where}: {key} ({value:g} mm/s) is faster than the printer allows: at most {top:g} mm/s ({what}); "
+                f"lower it or raise the limit"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -441,6 +527,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         raise _unknown_key(f"{section}.{key}", f"--set {text}")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
+    except RecursionError:
+        raise UserError(f"--set {text[:60]}: the value is nested too deeply; give a number, a string or a short list") from None
     except tomllib.TOMLDecodeError:
         if SCHEMA[section][key][0] == "str":
             value = raw
@@ -520,6 +608,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise UserError(f"{path}: cannot read profile ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML ({exc}); fix the file") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x}); save the profile as UTF-8") from None
+    except RecursionError:
+        raise UserError(f"{path}: arrays or tables nested too deeply to be a profile; fix the file") from None
 
 
 def defaults() -> dict[str, dict[str, Any]]:
@@ -610,32 +702,38 @@ def _ini_first(raw: str) -> str:
     return re.split(r"[,;]", raw.strip(), maxsplit=1)[0].strip()
 
 
-def _ini_number(raw: str, key: str, path: str, base: float | None = None) -> float:
-    """A number, the first of a vector, or a percentage of `base` ('20%')."""
+def _ini_number(raw: str, key: str, path: str, base: float | None = None, of: str | None = None) -> float:
+    """A finite number, the first of a vector, or a percentage ('20%'): of `base` when the setting is a
+    percentage of another one (`of` names it; a UserError when the .ini does not set it), else the number."""
     text = _ini_first(raw)
     try:
-        if text.endswith("%"):
-            pct = float(text[:-1])
-            if base is None:
-                return pct
-            return pct / 100.0 * base
-        return float(text)
+        value = float(text[:-1] if text.endswith("%") else text)
     except ValueError:
         raise UserError(f"{path}: PrusaSlicer setting {key} = {raw!r} is not a number; fix the .ini") from None
+    if not math.isfinite(value):
+        raise UserError(f"{path}: PrusaSlicer setting {key} = {raw!r} is not a finite number; fix the .ini")
+    if not text.endswith("%") or (base is None and of is None):
+        return value
+    if base is None:
+        raise UserError(f"{path}: PrusaSlicer setting {key} = {raw!r} is a percentage of {of}, which the .ini does "
+                        f"not set; set {of} or give {key} in mm")
+    return value / 100.0 * base
 
 
 def _parse_ini(path: str | os.PathLike) -> dict[str, str]:
     from holeopt.fileio import read_input_text
 
-    text = read_input_text(path, "an exported PrusaSlicer config (.ini)")
+    text = read_input_text(path, "an exported PrusaSlicer config (.ini)", strict=True)
     if re.search(r"^\[(print|filament|printer|presets):", text, re.M):
         raise UserError(
             f"{os.fspath(path)}: this is a PrusaSlicer config bundle (several presets); export a single "
             f"config instead (File > Export > Export Config)"
         )
     values: dict[str, str] = {}
-    for line in text.splitlines():
-        stripped = line.strip()
+    # lines end at LF (CRLF too) only, as in PrusaSlicer's reader: a VT, FF or U+2028 inside a free-text
+    # value (printer_notes) must not start a line that sets another key
+    for line in text.split("\n"):
+        stripped = line.strip(" \t\r")
         if not stripped or stripped[0] in "#;[":
             # '; key = value' lines as in a G-code footer are accepted too
             if stripped.startswith(";") and " = " in stripped:
@@ -665,8 +763,8 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     def has(k: str) -> bool:
         return k in ini and ini[k].strip() != ""
 
-    def num(k: str, base: float | None = None) -> float:
-        return _ini_number(ini[k], k, where, base)
+    def num(k: str, base: float | None = None, of: str | None = None) -> float:
+        return _ini_number(ini[k], k, where, base, of)
 
     def put(section: str, key: str, value: Any) -> None:
         out[section][key] = value
@@ -711,7 +809,7 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
             put(P, "max_layer_height", mx)
     layer_height = num("layer_height") if has("layer_height") else None
     if has("first_layer_height"):
-        put(P, "first_layer_height", num("first_layer_height", layer_height))
+        put(P, "first_layer_height", num("first_layer_height", layer_height, "layer_height"))
     if has("use_relative_e_distances"):
         put(P, "relative_e", ini["use_relative_e_distances"].strip() == "1")
     if "start_gcode" in ini:
@@ -748,14 +846,14 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     if perimeter is not None:
         put(S, "perimeter", perimeter)
     if has("external_perimeter_speed"):
-        put(S, "external_perimeter", num("external_perimeter_speed", perimeter))
+        put(S, "external_perimeter", num("external_perimeter_speed", perimeter, "perimeter_speed"))
     if infill is not None:
         put(S, "internal_infill", infill)
-    solid = num("solid_infill_speed", infill) if has("solid_infill_speed") else None
+    solid = num("solid_infill_speed", infill, "infill_speed") if has("solid_infill_speed") else None
     if solid is not None:
         put(S, "solid_infill", solid)
     if has("top_solid_infill_speed"):
-        put(S, "top_solid_infill", num("top_solid_infill_speed", solid))
+        put(S, "top_solid_infill", num("top_solid_infill_speed", solid, "solid_infill_speed"))
     if has("support_material_speed"):
         put(S, "support", num("support_material_speed"))
         put(S, "skirt", num("support_material_speed"))  # PrusaSlicer prints skirt/brim at the support speed
@@ -768,7 +866,7 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     elif has("machine_max_feedrate_z"):
         put(S, "z", num("machine_max_feedrate_z"))
     if has("first_layer_speed"):
-        put(S, "first_layer", num("first_layer_speed", perimeter))
+        put(S, "first_layer", num("first_layer_speed", perimeter, "perimeter_speed"))
     for k in list(out[S]):
         if out[S][k] <= 0:  # PrusaSlicer 0 = "auto"; we have no auto speed
             del out[S][k]

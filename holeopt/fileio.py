@@ -146,6 +146,17 @@ def read_input(path: str | os.PathLike, what: str) -> bytes:
         raise UserError(f"{path}: cannot read ({exc.strerror or exc}); check the file's permissions") from None
 
 
-def read_input_text(path: str | os.PathLike, what: str) -> str:
-    """`read_input` decoded as UTF-8 (a BOM dropped, undecodable bytes replaced)."""
-    return read_input(path, what).decode("utf-8-sig", errors="replace")
+def read_input_text(path: str | os.PathLike, what: str, strict: bool = False) -> str:
+    """`read_input` decoded as UTF-8 (a BOM dropped). Undecodable bytes are replaced, or with `strict`
+    (settings files, whose every character matters) a one-line UserError saying where the first one is."""
+    data = read_input(path, what)
+    if not strict:
+        return data.decode("utf-8-sig", errors="replace")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        from holeopt.errors import UserError
+
+        line = data[: exc.start].count(b"\n") + 1
+        raise UserError(f"{os.fspath(path)}: not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); "
+                        f"save {what} as UTF-8") from None
