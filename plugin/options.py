@@ -4,6 +4,7 @@ become a Profile and AnalyzeOptions (slicing, analyze, report, export-3mf, Prusa
 from __future__ import annotations
 
 import argparse
+import math
 from typing import TYPE_CHECKING
 
 from holeopt.errors import UserError
@@ -36,8 +37,9 @@ def analyze_options_from(args) -> AnalyzeOptions:
 
     for name in ("sigma1", "layer_thickness", "cusp"):
         value = getattr(args, name)
-        if not value > 0 or (name == "sigma1" and value > 1):
+        if not (value > 0 and math.isfinite(value)) or (name == "sigma1" and value > 1):
             raise UserError(f"--{name.replace('_', '-')} {value}: must be " + ("in (0, 1]" if name == "sigma1" else "positive"))
+    check_layer_flags(args)
     d_min = args.min_layer if args.min_layer is not None else 0.1
     d_max = args.max_layer if args.max_layer is not None else 0.3
     if not 0 < d_min <= d_max:
@@ -47,6 +49,38 @@ def analyze_options_from(args) -> AnalyzeOptions:
         layer_thickness=args.layer_thickness, d_min=d_min, d_max=d_max, cusp=args.cusp,
         first_layer=args.first_layer, rest=args.rest, seed=args.seed,
     )
+
+
+#: the layer-height flags and what they are called in messages
+LAYER_FLAGS = (("min_layer", "--min-layer"), ("max_layer", "--max-layer"), ("first_layer", "--first-layer"),
+               ("layer_height", "--layer-height"))
+
+
+def check_layer_flags(args, profile=None) -> None:
+    """The layer-height flags given must be heights a printer makes (gcodegen.profile.LAYER_HEIGHT, the range
+    of the printer.*_layer_height settings) and, with a `profile`, fit its nozzle and extrusion widths:
+    every layer at most the nozzle diameter and print.extrusion_width, the first at most 0.8 × the nozzle
+    and print.first_layer_width — as the profile's own layer heights must."""
+    from gcodegen.profile import FIRST_LAYER_NOZZLE_FRACTION, LAYER_HEIGHT
+
+    for attr, flag in LAYER_FLAGS:
+        value = getattr(args, attr, None)
+        if value is None:
+            continue
+        if not (math.isfinite(value) and LAYER_HEIGHT.allows(value)):
+            raise UserError(f"{flag} {value:g}: a layer height must be {LAYER_HEIGHT.text()}")
+        if profile is None:
+            continue
+        nozzle, pr = float(profile.printer.nozzle_diameter), profile.print
+        if attr == "first_layer":
+            top, why = min(FIRST_LAYER_NOZZLE_FRACTION * nozzle, float(pr.first_layer_width)), (
+                f"{FIRST_LAYER_NOZZLE_FRACTION:g} × the {nozzle:g} mm nozzle and print.first_layer_width {pr.first_layer_width:g} mm")
+        else:
+            top, why = min(nozzle, float(pr.extrusion_width)), (
+                f"the {nozzle:g} mm nozzle and print.extrusion_width {pr.extrusion_width:g} mm")
+        if value > top + 1e-9:
+            raise UserError(f"{flag} {value:g}: layers thicker than {top:g} mm do not print on {profile.printer.name} "
+                            f"(at most {why}); give a smaller height")
 
 
 def parse_orient(text: str) -> tuple[float, float] | None | str:
@@ -97,6 +131,7 @@ def analysis_options_for(args, profile, d_max_default: float | None = None):
     """
     from dataclasses import replace
 
+    check_layer_flags(args, profile)
     p = profile.printer
     resolved = argparse.Namespace(**vars(args))
     if resolved.min_layer is None:
