@@ -176,17 +176,14 @@ PLACEHOLDERS = (
 
 
 def _placeholder_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "1" if v else "0"
-    if isinstance(v, (int, float)):
-        return fmt_num(float(v), 3)
-    if isinstance(v, (tuple, list)):
-        return ",".join(_placeholder_value(x) for x in v)
-    return str(v)
+    from gcodegen.macros import format_value
+
+    return format_value(float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
 
 
-def placeholder_values(profile: Profile, context: Mapping[str, Any] | None = None) -> dict[str, str]:
-    """Every placeholder name -> its text, for the profile and the print (`context` adds or replaces)."""
+def placeholder_variables(profile: Profile, context: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Every placeholder name -> its value (number, text, bool or a tuple), for the profile and the
+    print (`context` adds or replaces): what the template language (gcodegen.macros) computes with."""
     p, m = profile.printer, profile.material
     vals: dict[str, Any] = {
         "temperature": m.temperature,
@@ -219,36 +216,66 @@ def placeholder_values(profile: Profile, context: Mapping[str, Any] | None = Non
     }
     if context:
         vals.update(context)
-    out = {k: _placeholder_value(v) for k, v in vals.items()}
-    out.update({k: _placeholder_value(v) for k, v in profile.to_flat_dict().items()})
-    return out
+    vals.update(profile.to_flat_dict())
+    return vals
 
 
-_PLACEHOLDER_RE = re.compile(r"\{\{|\}\}|\{([^{}\n]*)\}")
+def placeholder_values(profile: Profile, context: Mapping[str, Any] | None = None) -> dict[str, str]:
+    """Every placeholder name -> its text, for the profile and the print (`context` adds or replaces)."""
+    return {k: _placeholder_value(v) for k, v in placeholder_variables(profile, context).items()}
 
 
-def substitute_placeholders(template: str, values: Mapping[str, str], where: str = "G-code") -> str:
-    """Replace {name} by values[name]; '{{' and '}}' give literal braces. Unknown name -> UserError."""
+def substitute_placeholders(template: str, values: Mapping[str, Any], where: str = "G-code") -> str:
+    """The template evaluated with `values` (name -> value, see `placeholder_variables`): {name}
+    placeholders and PrusaSlicer's common macro subset (gcodegen.macros); '{{' and '}}' give literal braces.
+    An unknown name, an unclosed '{', a template setting used as a placeholder, or a value with a line
+    break is a UserError."""
+    from gcodegen.macros import render
+    from gcodegen.profile import TEMPLATE_KEYS
 
-    def sub(m: re.Match) -> str:
-        token = m.group(0)
-        if token == "{{":
-            return "{"
-        if token == "}}":
-            return "}"
-        name = m.group(1).strip()
-        if name in values:
-            return values[name]
-        import difflib
+    refused = {k: "a G-code template cannot include another" for k in TEMPLATE_KEYS}
+    return render(template, values, where, unknown=lambda name: unknown_placeholder(name, values, where), refused=refused)
 
-        close = difflib.get_close_matches(name, list(values), n=3, cutoff=0.6)
-        hint = f"; did you mean {', '.join('{' + c + '}' for c in close)}?" if close else ""
-        raise UserError(
-            f"{where}: unknown placeholder {{{name}}}{hint} (placeholders: {', '.join(PLACEHOLDERS)}, or any "
-            f"{{section.key}}; write {{{{ and }}}} for literal braces)"
-        )
 
-    return _PLACEHOLDER_RE.sub(sub, template)
+def unknown_placeholder(name: str, values: Mapping[str, Any], where: str) -> UserError:
+    """The error for a placeholder that is not one of `values`, with the close matches."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(values), n=3, cutoff=0.6)
+    hint = f"; did you mean {', '.join('{' + c + '}' for c in close)}?" if close else ""
+    return UserError(
+        f"{where}: unknown placeholder {{{name}}}{hint} (placeholders: {', '.join(PLACEHOLDERS)}, or any "
+        f"{{section.key}}; write {{{{ and }}}} for literal braces)"
+    )
+
+
+#: temperature commands in start / end G-code: hotend (M104, M109, M568, RepRapFirmware G10 P…) and bed
+_TEMPERATURE_CMD = re.compile(r"^\s*(?:(?P<hotend>M104|M109|M568|G10(?=.*\bP\d))|(?P<bed>M140|M190))\b(?P<words>.*)$", re.I)
+
+
+def check_template_temperatures(gcode: str, profile: Profile, where: str) -> None:
+    """UserError when the (evaluated) start or end G-code sets a hotend or bed temperature above the
+    material's (the larger of its two temperatures) — or above the absolute caps of the profile schema."""
+    from gcodegen.profile import BED_TEMPERATURE, HOTEND_TEMPERATURE
+
+    m = profile.material
+    hot = min(max(m.temperature, m.first_layer_temperature), HOTEND_TEMPERATURE.hi)
+    bed = min(max(m.bed_temperature, m.first_layer_bed_temperature), BED_TEMPERATURE.hi)
+    for number, line in enumerate(gcode.split("\n"), 1):
+        match = _TEMPERATURE_CMD.match(line.split(";", 1)[0])
+        if not match:
+            continue
+        is_hotend = match.group("hotend") is not None
+        top = hot if is_hotend else bed
+        for word in re.finditer(r"\b([SR])\s*(-?\d+(?:\.\d*)?|-?\.\d+)", match.group("words"), re.I):
+            value = float(word.group(2))
+            if value > top + 1e-9:
+                keys = "material.temperature / first_layer_temperature" if is_hotend else \
+                    "material.bed_temperature / first_layer_bed_temperature"
+                raise UserError(
+                    f"{where} line {number}: {line.strip()!r} sets the {'hotend' if is_hotend else 'bed'} to "
+                    f"{value:g} °C, above the material's {top:g} °C ({keys}); lower it or set the material's temperature"
+                )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,16 +360,27 @@ _HOTEND_CMD = re.compile(r"^\s*(M104|M109|M568)\b|^\s*G10\b.*\bS\d", re.M | re.I
 _BED_CMD = re.compile(r"^\s*(M140|M190)\b", re.M | re.I)
 
 
+def _template_lines(gcode: str) -> list[str]:
+    """The lines of evaluated start / end G-code, without blank lines at its ends. Lines end at LF only:
+    the profile admits no other line break in a template, and a value cannot bring one."""
+    body = gcode.strip("\n")
+    return body.split("\n") if body else []
+
+
 def _strip_comments(gcode: str) -> str:
     return "\n".join(line.split(";", 1)[0] for line in gcode.splitlines())
 
 
-def start_gcode_heats(start_gcode: str) -> tuple[bool, bool]:
-    """(sets hotend temperature, sets bed temperature): true when the start G-code has the M-codes, or
-    hands the first-layer temperature to a macro through its placeholder (Klipper PRINT_START ...)."""
-    code = _strip_comments(start_gcode)
-    hotend = bool(_HOTEND_CMD.search(code)) or "{first_layer_temperature}" in code or "{material.first_layer_temperature}" in code
-    bed = bool(_BED_CMD.search(code)) or "{first_layer_bed_temperature}" in code or "{material.first_layer_bed_temperature}" in code
+def start_gcode_heats(start_gcode: str, rendered: str | None = None) -> tuple[bool, bool]:
+    """(sets hotend temperature, sets bed temperature): true when the start G-code (`rendered`: as
+    evaluated, else the template) has the M-codes, or hands the first-layer temperature to a macro
+    through its placeholder (Klipper PRINT_START ...)."""
+    from gcodegen.macros import names
+
+    code = _strip_comments(start_gcode if rendered is None else rendered)
+    used = names(start_gcode, "printer.start_gcode")
+    hotend = bool(_HOTEND_CMD.search(code)) or bool(used & {"first_layer_temperature", "material.first_layer_temperature"})
+    bed = bool(_BED_CMD.search(code)) or bool(used & {"first_layer_bed_temperature", "material.first_layer_bed_temperature"})
     return hotend, bed
 
 
@@ -662,9 +700,11 @@ def render_body(
         "print_max_x": float(hi[0]),
         "print_max_y": float(hi[1]),
     }
-    values = placeholder_values(profile, context)
+    values = placeholder_variables(profile, context)
     start = substitute_placeholders(p.start_gcode, values, "printer.start_gcode")
     end = substitute_placeholders(p.end_gcode, values, "printer.end_gcode")
+    check_template_temperatures(start, profile, "printer.start_gcode")
+    check_template_temperatures(end, profile, "printer.end_gcode")
     pre = _Emitter(profile)
     _emit_preamble(pre, profile, start, prusa, len(layer_z))
 
@@ -674,7 +714,7 @@ def render_body(
         em.line("M107 ; disable fan")
     if prusa:
         em.line(";TYPE:Custom")
-    for line in end.strip("\n").splitlines():
+    for line in _template_lines(end):
         em.line(line.rstrip())
 
     mm = em.filament
@@ -733,7 +773,7 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
     em.line("M107 ; disable fan")
     if p.flavor == "reprapfirmware":
         em.line("T0 ; select tool 0")
-    heats_hotend, heats_bed = start_gcode_heats(p.start_gcode)
+    heats_hotend, heats_bed = start_gcode_heats(p.start_gcode, start)
     if not heats_bed and mat.first_layer_bed_temperature > 0:
         for line in bed_temperature_gcode(profile, mat.first_layer_bed_temperature, wait=False):
             em.line(line)
@@ -748,7 +788,7 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
             em.line(line)
     if prusa:
         em.line(";TYPE:Custom")
-    for line in start.strip("\n").splitlines():
+    for line in _template_lines(start):
         em.line(line.rstrip())
     em.line("G21 ; set units to millimeters")
     em.line("G90 ; use absolute coordinates")

@@ -204,28 +204,67 @@ def to_prusaslicer_gcode(template: str, profile, where: str = "G-code") -> str:
 
     Placeholders PrusaSlicer knows while slicing become its expressions ({first_layer_temperature} →
     {first_layer_temperature[0]}, {park_z} → {min(max_layer_z + 10, max_print_height)}, …); the others
-    ({bed_center_x}, {printer_name}, {section.key}, …) become their values from `profile`. Literal
-    braces ({{, }}) and text PrusaSlicer would take for a legacy [placeholder] become string literals.
-    An unknown placeholder is the same UserError as in our writer.
+    ({bed_center_x}, {printer_name}, {section.key}, …) become their values from `profile`. Inside a
+    larger expression or a condition ({if max_layer_z > 100}…) each name becomes the same expression
+    (parenthesised) or its value as a literal; the rest of the macro is PrusaSlicer's syntax already.
+    Literal braces ({{, }}) and text PrusaSlicer would take for a legacy [placeholder] become string
+    literals. An unknown placeholder or a template we cannot evaluate is the same UserError as in our writer.
     """
-    from gcodegen.writer import _PLACEHOLDER_RE, placeholder_values, substitute_placeholders
+    from gcodegen.macros import rewrite_block, segments, single_reference
+    from gcodegen.profile import TEMPLATE_KEYS
+    from gcodegen.writer import placeholder_variables, unknown_placeholder
 
-    values = placeholder_values(profile)
-    substitute_placeholders(template, values, where)  # raises on an unknown placeholder
+    variables = placeholder_variables(profile)
 
-    def token(m: re.Match) -> str:
-        if m.group(1) is None:  # '{{' or '}}'
-            return _literal(m.group(0)[0])
-        name = m.group(1).strip()
-        return _PRUSASLICER_EXPRESSIONS.get(name) or _literal(values[name])
+    def known(name: str) -> None:
+        if name not in variables:
+            raise unknown_placeholder(name, variables, where)
+        if name in TEMPLATE_KEYS:
+            raise UserError(f"{where}: {{{name}}} cannot be used here: a G-code template cannot include another")
 
-    out, pos = [], 0
-    for m in _PLACEHOLDER_RE.finditer(template):
-        out.append(_literal(template[pos : m.start()]))
-        out.append(token(m))
-        pos = m.end()
-    out.append(_literal(template[pos:]))
+    def reference(name: str, index: str | None, line: int) -> str:
+        known(name)
+        if name in _PRUSASLICER_EXPRESSIONS and index is None:
+            return "(" + _PRUSASLICER_EXPRESSIONS[name][1:-1] + ")"
+        value = variables[name]
+        if index is not None:
+            if not index.isdigit() or not isinstance(value, tuple) or int(index) >= len(value):
+                raise UserError(f"{where} line {line}: {name}[{index}] cannot be written for PrusaSlicer; "
+                                "index a list setting with a number")
+            value = value[int(index)]
+        return _macro_literal(value)
+
+    out = []
+    for kind, value in segments(template, where):
+        if kind == "text":
+            out.append(_literal(value))
+        elif kind == "brace":
+            out.append(_literal(value))
+        elif single_reference(value) is not None:
+            name = single_reference(value)
+            known(name)
+            out.append(_PRUSASLICER_EXPRESSIONS.get(name) or _literal(placeholder_values_of(variables)[name]))
+        else:
+            out.append("{" + rewrite_block(template, value, reference) + "}")
     return "".join(out)
+
+
+def placeholder_values_of(variables: Mapping[str, Any]) -> dict[str, str]:
+    from gcodegen.writer import _placeholder_value
+
+    return {k: _placeholder_value(v) for k, v in variables.items()}
+
+
+def _macro_literal(value) -> str:
+    """A value as a PrusaSlicer macro literal: a number, true / false, or a "string"."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return _num(float(value)) if isinstance(value, float) else str(value)
+    from gcodegen.macros import format_value
+
+    text = format_value(value)
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def prusaslicer_config(profile, first_layer_height: float, layer_height: float, min_layer_height: float, max_layer_height: float) -> dict[str, str]:
