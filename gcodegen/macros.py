@@ -261,7 +261,7 @@ class _Parser:
             if op in ("=~", "!~"):
                 t = self.take()
                 try:
-                    pattern = re.compile(t.text)
+                    pattern = re.compile(t.text, re.S)  # boost's default: '.' matches a line break too
                 except re.error as exc:
                     raise self.fail(f"/{t.text}/ is not a regular expression ({exc})") from None
                 node = (op, node, pattern)
@@ -307,7 +307,7 @@ class _Parser:
         if t.kind == "number":
             return ("const", float(t.text) if any(c in t.text for c in ".eE") else int(t.text))
         if t.kind == "string":
-            return ("const", re.sub(r"\\(.)", r"\1", t.text[1:-1]))
+            return ("const", _unescape(t.text[1:-1]))
         if t.kind == "op" and t.text == "(":
             node = self.ternary()
             self.expect(")")
@@ -337,6 +337,15 @@ class _Parser:
                 self.expect("]")
             return ("var", t.text, index)
         raise self.fail(f"unexpected {t.text!r}")
+
+
+_ESCAPES = {"n": "\n", "t": "\t", "r": "\r"}
+
+
+def _unescape(body: str) -> str:
+    """A string literal's text: \\n, \\t, \\r, \\uXXXX, and a backslash before any other character."""
+    return re.sub(r"\\(u[0-9A-Fa-f]{4}|.)", lambda m: chr(int(m.group(1)[1:], 16)) if len(m.group(1)) == 5
+                  else _ESCAPES.get(m.group(1), m.group(1)), body)
 
 
 def _number(v, what: str, fail) -> float | int:

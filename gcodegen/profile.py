@@ -624,9 +624,12 @@ def load_profile(
     material: str | os.PathLike,
     overrides: Iterable[str] = (),
     prusaslicer_ini: str | os.PathLike | None = None,
+    prusaslicer_settings: Mapping[str, str] | None = None,
+    prusaslicer_source: str = "PrusaSlicer settings",
 ) -> Profile:
     """Effective settings from a printer profile, a material profile, an optional PrusaSlicer .ini
-    (its mapped settings replace the files'), and `section.key=value` overrides (applied last).
+    (its mapped settings replace the files'; or `prusaslicer_settings`, the same key -> value pairs already
+    read, named `prusaslicer_source` in messages), and `section.key=value` overrides (applied last).
 
     `printer` / `material` are names (profiles/printers/NAME.toml, profiles/materials/NAME.toml) or
     paths to TOML files. Raises UserError on unknown names, keys, sections or badly typed values.
@@ -640,6 +643,9 @@ def load_profile(
     if prusaslicer_ini is not None:
         _merge_layer(data, read_prusaslicer_ini(prusaslicer_ini), os.fspath(prusaslicer_ini))
         sources.append(os.fspath(prusaslicer_ini))
+    if prusaslicer_settings is not None:  # the same mapping, from settings already read (post-processing)
+        _merge_layer(data, map_prusaslicer_settings(prusaslicer_settings, prusaslicer_source), prusaslicer_source)
+        sources.append(prusaslicer_source)
     overrides = list(overrides)
     _apply_overrides(data, overrides)
     sources.extend(f"--set {o}" for o in overrides)
@@ -748,7 +754,13 @@ def _parse_ini(path: str | os.PathLike) -> dict[str, str]:
 
 
 def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
-    """Map a PrusaSlicer config (.ini export, or a G-code's `; key = value` config footer) onto our schema.
+    """Map a PrusaSlicer config (.ini export, or a G-code's `; key = value` config footer) onto our
+    schema: `map_prusaslicer_settings` of the file's key = value lines."""
+    return map_prusaslicer_settings(_parse_ini(path), os.fspath(path))
+
+
+def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer settings") -> dict[str, dict[str, Any]]:
+    """Map PrusaSlicer settings ({key: value serialized as in an .ini}) onto our schema.
 
     Returns {section: {key: value}} holding only the settings the file sets. Percentages are resolved
     the way PrusaSlicer does (external_perimeter_speed % of perimeter_speed, solid_infill_speed % of
@@ -756,8 +768,7 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     widths % of the nozzle diameter, first_layer_height % of layer_height); vector values ("0.4,0.4",
     "normal,stealth" machine limits) give their first element. Settings we do not support are ignored.
     """
-    where = os.fspath(path)
-    ini = _parse_ini(path)
+    ini = dict(ini)
     out: dict[str, dict[str, Any]] = {s: {} for s in SCHEMA}
 
     def has(k: str) -> bool:
@@ -812,10 +823,9 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
         put(P, "first_layer_height", num("first_layer_height", layer_height, "layer_height"))
     if has("use_relative_e_distances"):
         put(P, "relative_e", ini["use_relative_e_distances"].strip() == "1")
-    if "start_gcode" in ini:
-        put(P, "start_gcode", convert_prusaslicer_placeholders(_ini_string(ini["start_gcode"])))
-    if "end_gcode" in ini:
-        put(P, "end_gcode", convert_prusaslicer_placeholders(_ini_string(ini["end_gcode"])))
+    for key in ("start_gcode", "end_gcode"):
+        if key in ini:
+            put(P, key, convert_prusaslicer_template(_ini_string(ini[key]), ini, f"{where}: {key}"))
 
     # --- limits ----------------------------------------------------------------------------
     axes = "xyze"
@@ -969,7 +979,8 @@ def read_prusaslicer_ini(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     return {s: v for s, v in out.items() if v}
 
 
-# PrusaSlicer placeholder names -> ours (both are written {name} in our G-code templates)
+# PrusaSlicer names -> ours, for settings we map (an override of ours reaches the template) and values
+# PrusaSlicer knows only while slicing; "…[i]" keys are PrusaSlicer's 2-vectors indexed by a constant
 _PS_PLACEHOLDERS = {
     "first_layer_temperature": "first_layer_temperature",
     "temperature": "temperature",
@@ -982,23 +993,118 @@ _PS_PLACEHOLDERS = {
     "layer_num": "layer_count",
     "total_layer_count": "layer_count",
     "max_layer_z": "max_layer_z",
+    "layer_z": "max_layer_z",  # in the end G-code: the last layer's top
+    "first_layer_print_min[0]": "print_min_x",
+    "first_layer_print_min[1]": "print_min_y",
+    "first_layer_print_max[0]": "print_max_x",
+    "first_layer_print_max[1]": "print_max_y",
+    "print_bed_min[0]": "origin_x",
+    "print_bed_min[1]": "origin_y",
+    "print_bed_max[0]": "bed_max_x",
+    "print_bed_max[1]": "bed_max_y",
+    "print_bed_size[0]": "bed_size_x",
+    "print_bed_size[1]": "bed_size_y",
+}
+#: when the .ini does not have them: names PrusaSlicer always has, taken from our profile
+_PS_FALLBACKS = {
     "printer_model": "printer_name",
     "printer_settings_id": "printer_name",
     "filament_type": "material_name",
     "filament_settings_id": "material_name",
 }
+#: the extruder / tool index variables: stl2gcode prints with one extruder, number 0
+_PS_TOOL_INDEX = ("initial_extruder", "initial_tool", "current_extruder", "current_object_idx")
 
 
-def convert_prusaslicer_placeholders(gcode: str) -> str:
-    """Rewrite PrusaSlicer's simple placeholders ([first_layer_temperature], {temperature[0]},
-    [temperature_0], {first_layer_bed_temperature[initial_extruder]}) into ours ({first_layer_temperature}).
-    Anything else in braces (macros like {if ...}) is left alone, and the writer reports it."""
+def convert_prusaslicer_template(gcode: str, ini: Mapping[str, str] | None = None, where: str = "G-code") -> str:
+    """A PrusaSlicer start/end G-code template in our template language (gcodegen.macros), to be
+    evaluated when our G-code is written.
 
-    def sub(m: re.Match) -> str:
-        name = m.group("name")
-        return "{" + _PS_PLACEHOLDERS[name] + "}" if name in _PS_PLACEHOLDERS else m.group(0)
+    Legacy placeholders ([first_layer_temperature], [temperature_0], [nozzle_diameter[0]]) become
+    macros. In every macro, each name becomes: ours for the settings we map and the values known only
+    while slicing (max_layer_z, layer_z, total_layer_count, first_layer_print_min[0], …), so that
+    our print's values are used; else the .ini's own value (`ini`, e.g. printer_model,
+    print_settings_id, z_offset) as a literal; the extruder index variables become 0. The macro
+    structure ({if}…{endif}, arithmetic, regular expressions) is kept. A name that is none of these,
+    and any construct outside our subset, is a UserError naming it (nothing is dropped silently);
+    `[text]` that is no PrusaSlicer name stays text.
+    """
+    from gcodegen.macros import rewrite, segments
 
-    index = r"(?:\[(?:\d+|initial_extruder|initial_tool|current_extruder)\]|_\d+)?"
-    gcode = re.sub(r"\[(?P<name>[a-z_]+?)" + index + r"\]", sub, gcode)
-    gcode = re.sub(r"\{(?P<name>[a-z_]+?)" + index + r"\}", sub, gcode)
-    return gcode
+    ini = dict(ini or {})
+    known_legacy = set(_PS_PLACEHOLDERS) | set(_PS_FALLBACKS) | set(ini)
+
+    def legacy(m: re.Match) -> str:
+        name, index = m.group("name"), m.group("index") or m.group("suffix")
+        if name not in known_legacy and f"{name}[{index}]" not in known_legacy:
+            return m.group(0)
+        return "{" + name + (f"[{index}]" if index is not None else "") + "}"
+
+    pattern = re.compile(r"\[(?P<name>[A-Za-z_][A-Za-z0-9_]*?)(?:\[(?P<index>\d+|[a-z_]+)\]|_(?P<suffix>\d+))?\]")
+    pieces = []
+    for kind, value in segments(gcode, where):
+        if kind == "text":
+            pieces.append(pattern.sub(legacy, value))
+        elif kind == "brace":
+            pieces.append(value * 2)
+        else:
+            pieces.append(gcode[value.start : value.end])
+    converted = "".join(pieces)
+
+    def index_of(index: str | None, name: str, line: int) -> int | None:
+        if index is None:
+            return None
+        if index.isdigit():
+            return int(index)
+        if index in _PS_TOOL_INDEX:
+            return 0
+        raise UserError(f"{where} line {line}: {name}[{index}]: stl2gcode evaluates an index only when it is a "
+                        f"number or the extruder index ({', '.join(_PS_TOOL_INDEX[:2])})")
+
+    def reference(name: str, index: str | None, line: int) -> str:
+        i = index_of(index, name, line)
+        if name in _PS_TOOL_INDEX:
+            return "0"
+        if i is not None and f"{name}[{i}]" in _PS_PLACEHOLDERS:
+            return _PS_PLACEHOLDERS[f"{name}[{i}]"]
+        if name in _PS_PLACEHOLDERS and (i is None or i == 0):
+            return _PS_PLACEHOLDERS[name]
+        if name in ini:
+            return _ps_literal(ini[name], i, name, where, line)
+        if name in _PS_FALLBACKS and (i is None or i == 0):
+            return _PS_FALLBACKS[name]
+        raise UserError(f"{where} line {line}: the template uses {name}{'' if index is None else f'[{index}]'}, which "
+                        "is neither in the PrusaSlicer settings given nor a value stl2gcode knows; remove it from the "
+                        "G-code template or set it")
+
+    return rewrite(converted, reference, where)
+
+
+def _ps_literal(raw: str, index: int | None, name: str, where: str, line: int) -> str:
+    """A PrusaSlicer setting's serialized value (element `index` of a vector) as a macro literal."""
+    raw = raw.strip()
+    if index is not None:
+        if raw.startswith('"'):
+            items = [_ini_string(part) for part in re.findall(r'"(?:[^"\\]|\\.)*"', raw)]
+        else:
+            items = [part.strip() for part in re.split(r"[,;]", raw)]
+        if index >= len(items):
+            raise UserError(f"{where} line {line}: {name}[{index}]: the setting has {len(items)} value(s)")
+        text = items[index]
+    else:
+        text = _ini_string(raw)
+    if re.fullmatch(r"[+-]?\d+", text):
+        return str(int(text))
+    if re.fullmatch(r"[+-]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?", text):
+        value = float(text)
+        if math.isfinite(value):
+            return repr(value)
+    escaped = []
+    for ch in text:
+        if ch in '"\\':
+            escaped.append("\\" + ch)
+        elif ch in LINE_BREAKS or ord(ch) < 0x20 or 0x7F <= ord(ch) <= 0x9F:
+            escaped.append(f"\\u{ord(ch):04X}")
+        else:
+            escaped.append(ch)
+    return '"' + "".join(escaped) + '"'

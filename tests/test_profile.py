@@ -9,7 +9,7 @@ import pytest
 from gcodegen.profile import (
     SCHEMA,
     all_keys,
-    convert_prusaslicer_placeholders,
+    convert_prusaslicer_template,
     list_profiles,
     load_profile,
     read_prusaslicer_ini,
@@ -299,7 +299,8 @@ def test_read_prusaslicer_ini_maps_onto_the_schema(tmp_path):
     assert m["printer"]["name"] == "Original Prusa i3 MK3S & MK3S+"
     start = m["printer"]["start_gcode"]
     assert "\n" in start and "\\n" not in start
-    assert 'M862.3 P "{printer_name}"' in start
+    # the .ini's own printer_model, as PrusaSlicer writes it (the firmware's model check wants "MK3S", not the preset name)
+    assert 'M862.3 P "{"MK3S"}"' in start
     assert "M190 S{first_layer_bed_temperature}" in start
     assert "M109 S{first_layer_temperature}" in start
     assert m["limits"]["max_feedrate"] == [200.0, 200.0, 12.0, 120.0]  # normal mode of "normal,stealth"
@@ -368,9 +369,16 @@ def test_prusaslicer_gcode_footer_is_readable(tmp_path):
     assert m["printer"]["nozzle_diameter"] == 0.6 and m["print"]["infill_density"] == 15.0
 
 
-def test_placeholder_conversion_leaves_macros():
+def test_placeholder_conversion_keeps_macros_in_our_names():
     text = "M104 S[first_layer_temperature_0]\n{if max_layer_z < max_print_height}G1 Z{max_print_height}{endif}\nG1 Y[unknown_thing]"
-    out = convert_prusaslicer_placeholders(text)
+    out = convert_prusaslicer_template(text)
     assert "M104 S{first_layer_temperature}" in out
-    assert "{if max_layer_z < max_print_height}" in out and "{max_height}" in out
-    assert "[unknown_thing]" in out
+    assert "{if max_layer_z < max_height}G1 Z{max_height}{endif}" in out
+    assert "[unknown_thing]" in out  # not a PrusaSlicer name: text
+    with pytest.raises(UserError, match="uses print_settings_id, which is neither"):
+        convert_prusaslicer_template("{if print_settings_id=~/.*QUALITY.*/}x{endif}", {}, "t")
+    out = convert_prusaslicer_template('{if print_settings_id=~/.*QUALITY.*/}M907{endif} P"[printer_model]" Z{z_offset}',
+                                       {"print_settings_id": "0.15mm QUALITY @MK3", "printer_model": "MK3S", "z_offset": "0"})
+    assert out == '{if "0.15mm QUALITY @MK3"=~/.*QUALITY.*/}M907{endif} P"{"MK3S"}" Z{0}'
+
+

@@ -500,23 +500,27 @@ def _script_command() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "plugin.prusaslicer.postprocess"]
 
 
-def _post_process_ini(tmp_path: Path, model: Path) -> Path:
+def _post_process_ini(tmp_path: Path, model: Path, extra: dict | None = None) -> Path:
     """A PrusaSlicer .ini whose post_process runs our script. The value is shell words (PrusaSlicer runs
     it with $SHELL -c, appending the quoted G-code path), written as a C-style quoted string so that
     spaces, ';' and quotes in paths survive PrusaSlicer's own parsing."""
+    extra = extra or {}
     command = " ".join(shlex.quote(w) for w in [*_script_command(), "--model", str(model)])
     quoted = '"' + command.replace("\\", "\\\\").replace('"', '\\"') + '"'
     ini = tmp_path / "post process.ini"
-    ini.write_text(f"post_process = {quoted}\ngcode_flavor = marlin2\nfill_pattern = gyroid\n")
+    # first_layer_height: PrusaSlicer's built-in 0.35 mm on its 0.4 mm nozzle is more than the 0.8 × nozzle
+    # stl2gcode allows (its vendor profiles print 0.2 mm)
+    ini.write_text(f"post_process = {quoted}\ngcode_flavor = marlin2\nfill_pattern = gyroid\nfirst_layer_height = 0.2\n"
+                   + "".join(f"{k} = {v}\n" for k, v in extra.items()))
     return ini
 
 
-def _prusaslicer_with_script(tmp_path: Path, model: Path, stl: Path):
+def _prusaslicer_with_script(tmp_path: Path, model: Path, stl: Path, extra: dict | None = None):
     exe = require_program("prusa-slicer")
     out = tmp_path / "out dir" / "part.gcode"
     out.parent.mkdir()
     result = subprocess.run(
-        [exe, "--datadir", str(tmp_path / "ps"), "--loglevel", "1", "--load", str(_post_process_ini(tmp_path, model)),
+        [exe, "--datadir", str(tmp_path / "ps"), "--loglevel", "1", "--load", str(_post_process_ini(tmp_path, model, extra)),
          *FAST, "--export-gcode", str(stl), "--output", str(out)],
         capture_output=True, text=True, timeout=600, cwd=tmp_path,
     )
