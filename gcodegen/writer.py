@@ -75,6 +75,8 @@ SPEED_KEYS = {
 CURA_FLAVORS = {"marlin2": "Marlin", "marlin": "Marlin", "klipper": "Marlin", "reprapfirmware": "RepRap (RepRap)"}
 
 GENERATOR = "stl2gcode"
+#: path kinds that print no part of the part (a G-code of only these is refused)
+_NOT_THE_PART = ("skirt", "brim", "support", "support_interface")
 _XY_EPS = 5e-4  # half a unit of the 3rd decimal: points closer than this print as the same point
 
 
@@ -669,10 +671,12 @@ def render_body(
     hi = np.full(2, -np.inf)
     layer_z: list[float] = []
     layer_offsets, layer_times, slowed = [], [], []
+    prints_part = False
     for li, lay in enumerate(layers):
         if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
             raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
         row = _prepare_row(lay, li, offset, profile)
+        prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
         if row:
             every = np.concatenate([pp.pts for pp in row])
             lo = np.minimum(lo, every.min(axis=0))
@@ -685,6 +689,12 @@ def render_body(
             slowed.append(li)
     if not layer_z:
         raise UserError("nothing to print: there are no layers (is the part empty, or thinner than the first layer?)")
+    if not prints_part:
+        raise UserError(
+            f"nothing of the part prints: its {len(layer_z)} layer(s) hold no line of "
+            f"{profile.print.extrusion_width:g} mm (too small or too thin, or not a closed solid); is the STL in metres "
+            "or inches? scale it to mm"
+        )
     if not np.all(np.isfinite(lo)):
         lo = hi = offset.copy()
     z_max = layer_z[-1]

@@ -204,6 +204,8 @@ def run_slice(args) -> int:
     options = analysis_options_for(args, profile)
     doc = slice_file(args.stl, args.output, profile, options, args.layers, args.layer_height, args.comments,
                      jobs=args.jobs)
+    for warning in doc["input"]["warnings"]:  # as analyze reports them
+        print(f"stl2gcode: warning: {args.stl}: {warning}", file=sys.stderr)
     o, lay, g = doc["orientation"], doc["layers"], doc["gcode"]
     hours, rest = divmod(int(round(g["estimated_time_s"])), 3600)
     print(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "

@@ -305,7 +305,9 @@ def run(args, environ: Mapping[str, str]) -> dict:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return {"summary": summary if isinstance(summary, dict) else {}, "warnings": warnings}
+    mesh_warnings = summary.get("input", {}).get("warnings", []) if isinstance(summary, dict) else []
+    return {"summary": summary if isinstance(summary, dict) else {},
+            "warnings": warnings + [f"{args.model}: {w}" for w in mesh_warnings]}
 
 
 def main(argv: list[str] | None = None, environ: Mapping[str, str] | None = None) -> int:
