@@ -187,6 +187,8 @@ def load_requirements(path: str | os.PathLike) -> Requirements:
         raise UserError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: cannot read the file ({exc}); give a UTF-8 TOML file") from None
+    except RecursionError:
+        raise UserError(f"{path}: arrays or tables nested too deeply to be a requirements file; fix the file") from None
 
     _no_unknown(path, "", data, _TOP_KEYS)
     selectors = _parse_holes(path, data.get("holes"))

@@ -88,6 +88,10 @@ _RI_ALONSO_LAMATA = {11: 1.5141, 12: 1.5365, 13: 1.5551, 14: 1.5713, 15: 1.5838}
 
 #: CR at or above this fails the AHP consistency test (paper: "When CR < 0.10 ... passes")
 CR_LIMIT = 0.10
+#: a, b, c of a judgment lie on the scale: M1 … M9 and their reciprocals (eq. 25)
+TFN_RANGE = (0.1, 10.0)
+#: q_ji must be q_ij's reciprocal (eq. 25) within this relative error (a written 0.17 for 1/6 passes)
+RECIPROCAL_TOLERANCE = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,7 +185,8 @@ def validate_tfn_matrix(matrix, labels: Sequence[str] | None = None) -> np.ndarr
 
     Raises UserError (without a file name; callers prefix it) for: not an n×n grid of [a, b, c]
     triples, non-numbers, non-finite or non-positive values, a > b or b > c, a diagonal entry other
-    than (1, 1, 1).
+    than (1, 1, 1), values off the scale (TFN_RANGE), q_ji not the reciprocal of q_ij (eq. 25, within
+    RECIPROCAL_TOLERANCE).
     """
     try:
         q = np.asarray(matrix, dtype=np.float64)
@@ -221,6 +226,27 @@ def validate_tfn_matrix(matrix, labels: Sequence[str] | None = None) -> np.ndarr
         raise UserError(
             f"diagonal judgment ({name(i)}, {name(i)}) = {diag[i].tolist()}; a hole compared with itself must be [1, 1, 1]"
         )
+    lo, hi = TFN_RANGE
+    outside = ((q < lo * (1 - 1e-6)) | (q > hi * (1 + 1e-6))).any(axis=2)
+    if outside.any():
+        i, j = map(int, np.argwhere(outside)[0])
+        raise UserError(
+            f"judgment ({name(i)}, {name(j)}) = {q[i, j].tolist()} is outside the TFN scale: a, b and c must be between "
+            f"{lo:g} and {hi:g} (M1 … M9 = [1, 1, 1] … [8, 9, 10] and their reciprocals)"
+        )
+    # eq. 25: q_ji = q_ij⁻¹ = (1/c, 1/b, 1/a), up to the rounding of a written reciprocal (0.1667 for 1/6)
+    expected = 1.0 / q[..., ::-1].transpose(1, 0, 2)
+    broken = (np.abs(q / expected - 1.0) > RECIPROCAL_TOLERANCE).any(axis=2)
+    if broken.any():
+        i, j = map(int, np.argwhere(broken)[0])
+        if i > j:
+            i, j = j, i
+        want = [round(float(v), 4) for v in 1.0 / q[i, j][::-1]]
+        raise UserError(
+            f"judgments ({name(i)}, {name(j)}) = {q[i, j].tolist()} and ({name(j)}, {name(i)}) = {q[j, i].tolist()} break "
+            f"the reciprocal rule: ({name(j)}, {name(i)}) must be (1/c, 1/b, 1/a) = {want}, within "
+            f"{RECIPROCAL_TOLERANCE:.0%}"
+        )
     return q
 
 
@@ -244,8 +270,8 @@ def tfn_ahp(matrix, labels: Sequence[str] | None = None, *, max_cr: float = CR_L
 
     Args:
         matrix: array-like (n, n, 3); entry [i][j] = (a, b, c), the importance of hole i over hole j.
-            The lower triangle is normally the reciprocal (eq. 25) of the upper one, but any
-            positive TFNs are accepted: eq. 27 makes the crisp matrix reciprocal.
+            The lower triangle must be the reciprocal (eq. 25) of the upper one (see
+            validate_tfn_matrix); eq. 27 then makes the defuzzified matrix exactly reciprocal.
         labels: n names, used in error messages.
         max_cr: the consistency limit; CR ≥ max_cr is a UserError. The paper uses 0.10.
 
@@ -302,9 +328,11 @@ def weights_report(path: str | os.PathLike) -> dict:
     path = os.fspath(path)
     from holeopt.fileio import read_input_text
 
-    text = read_input_text(path, "a JSON judgment matrix")
+    text = read_input_text(path, "a JSON judgment matrix", strict=True)
     try:
         data = json.loads(text)
+    except RecursionError:
+        raise UserError(f"{path}: lists nested too deeply to be a judgment matrix; write [[[a,b,c], ...], ...]") from None
     except json.JSONDecodeError as exc:
         raise UserError(
             f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg}); "

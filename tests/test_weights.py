@@ -211,7 +211,7 @@ def test_reciprocal_adjust_eq27():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.floats(min_value=0.1, max_value=10.0), min_size=1, max_size=12))
+@given(st.lists(st.floats(min_value=1.0, max_value=10.0), min_size=1, max_size=12))  # ratios on the TFN scale
 def test_consistent_matrix_recovers_weights(w):
     result = tfn_ahp(_consistent_tfn(w))
     expected = np.asarray(w) / np.sum(w)
@@ -221,16 +221,18 @@ def test_consistent_matrix_recovers_weights(w):
 
 
 tfns = st.tuples(
-    st.floats(min_value=0.1, max_value=9.0), st.floats(min_value=0.0, max_value=2.0), st.floats(min_value=0.0, max_value=2.0)
+    st.floats(min_value=0.1, max_value=6.0), st.floats(min_value=0.0, max_value=2.0), st.floats(min_value=0.0, max_value=2.0)
 ).map(lambda t: (t[0], t[0] + t[1], t[0] + t[1] + t[2]))
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(min_value=2, max_value=7).flatmap(lambda n: st.lists(tfns, min_size=n * n, max_size=n * n)))
-def test_any_positive_tfn_matrix_gives_reciprocal_r_and_weights(entries):
+def test_any_reciprocal_tfn_matrix_gives_reciprocal_r_and_weights(entries):
     n = int(round(len(entries) ** 0.5))
     q = np.array(entries, dtype=float).reshape(n, n, 3)
     q[np.arange(n), np.arange(n)] = 1.0
+    lower = np.tril_indices(n, -1)
+    q[lower] = 1.0 / q.transpose(1, 0, 2)[lower][:, ::-1]  # eq. 25: q_ji = (1/c, 1/b, 1/a)
     result = tfn_ahp(q, max_cr=np.inf)
     np.testing.assert_allclose(result.reciprocal_matrix * result.reciprocal_matrix.T, 1.0, rtol=1e-12)
     assert result.weights.sum() == pytest.approx(1.0)
