@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from holeopt.errors import UserError
@@ -136,7 +137,28 @@ def main(argv: list[str] | None = None) -> int:
         parser, runner = build_parser(command), RUNNERS[command]
     args = parser.parse_args(argv)
     try:
-        return runner(args)
+        code = runner(args)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:
+        # the reader went away (`stl2gcode estimate FILE | head`): no traceback, and none at exit either
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        print("stl2gcode: error: standard output was closed before the end (broken pipe); the output is incomplete",
+              file=sys.stderr)
+        return 2
+    except RecursionError:
+        print("stl2gcode: error: the input is nested too deeply to read; check the file", file=sys.stderr)
+        if args.debug:
+            raise
+        return 2
+    except MemoryError:
+        print("stl2gcode: error: out of memory; try a smaller mesh or STL2GCODE_JOBS=1", file=sys.stderr)
+        if args.debug:
+            raise
+        return 2
     except UserError as exc:
         print(f"stl2gcode: error: {exc}", file=sys.stderr)
         if args.debug:
