@@ -147,8 +147,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
         "first_layer_width": ("float", 0.5, Range(0.05, 6.0, "mm")),
         "skirt_loops": ("int", 1, Range(0, 100)),
-        "skirt_distance": ("float", 3.0, ">=0"),
-        "brim_width": ("float", 0.0, ">=0"),
+        "skirt_distance": ("float", 3.0, Range(0.0, 1000.0, "mm")),
+        "brim_width": ("float", 0.0, Range(0.0, 100.0, "mm")),
         "extrusion_multiplier": ("float", 1.0, Range(0.1, 2.0)),
         "support": ("str", "none", None),
         "support_angle": ("float", 45.0, Range(0.0, 90.0, "°")),
@@ -165,8 +165,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "first_layer_temperature": ("float", 215.0, HOTEND_TEMPERATURE),
         "bed_temperature": ("float", 60.0, BED_TEMPERATURE),
         "first_layer_bed_temperature": ("float", 60.0, BED_TEMPERATURE),
-        "density": ("float", 1.24, ">0"),
-        "cost": ("float", 0.0, ">=0"),
+        "density": ("float", 1.24, Range(0.0, 30.0, "g/cm³", open_low=True)),
+        "cost": ("float", 0.0, Range(0.0, 1e6, "per kg")),
     },
 }
 
