@@ -210,6 +210,10 @@ def _parse_ascii(data: bytes, label: str) -> tuple[np.ndarray, np.ndarray]:
         normals = tokens[normal[:, None] + np.arange(1, 4)].astype(np.float64)
     except ValueError:
         raise UserError(f"{label}: malformed ASCII STL (a vertex or normal is not three numbers); re-export the part") from None
+    last_facet = int(np.flatnonzero(tokens == b"endfacet")[-1]) if facets else 0
+    if facets and not (tokens[last_facet + 1 :] == b"endsolid").any():
+        raise UserError(f"{label}: malformed ASCII STL (no 'endsolid' after the last facet: the file is truncated); "
+                        "export or download it again")
     # float32 like binary STL, numpy-stl, PrusaSlicer and Cura: the same part gives the same mesh either way
     return corners.astype(np.float32).astype(np.float64).reshape(-1, 3, 3), normals.reshape(-1, 3)
 
