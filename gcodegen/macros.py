@@ -28,10 +28,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcodegen.profile import LINE_BREAKS
 from holeopt.errors import UserError
 
-#: the template keys and every line break (gcodegen.profile keeps the same sets for the schema)
-_LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 CONTROL = ("if", "elsif", "else", "endif")
 FUNCTIONS = ("min", "max", "int", "round")
 #: PrusaSlicer constructs outside the subset -> how to say what they are
@@ -83,9 +82,6 @@ class Block:
     end: int  # offset after '}'
     line: int
     kind: str = "expr"  # expr | if | elsif | else | endif
-
-    def source(self, template: str) -> str:
-        return template[self.start + 1 : self.end - 1]
 
 
 @dataclass
@@ -574,7 +570,7 @@ def render(text: str, variables: Mapping[str, Any], where: str = "G-code",
                 node, line = payload
                 value = _Evaluator(variables, where, line, make_unknown).value(node)
                 textual = format_value(value)
-                if any(ch in _LINE_BREAKS for ch in textual):
+                if any(ch in LINE_BREAKS for ch in textual):
                     what = f"{{{node[1]}}}" if node[0] == "var" else "the value"
                     raise _fail(where, line, f"{what} holds a line break; it would end the G-code line there")
                 out.append(textual)

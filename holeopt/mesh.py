@@ -267,7 +267,9 @@ def mesh_from_triangles(
         cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         double_area = np.linalg.norm(cross, axis=1)
         repeated_vertex |= stray
-    flat_sheet(vertices[np.unique(faces[valid])], source)
+        used = np.zeros(len(vertices), dtype=bool)
+        used[faces[valid]] = True
+    flat_sheet(vertices[used], source)
     normals = np.zeros_like(cross)
     normals[valid] = cross[valid] / double_area[valid, None]
     areas = np.where(valid, double_area / 2.0, 0.0)
