@@ -512,17 +512,17 @@ def test_an_output_hard_linked_to_the_input_is_refused(tmp_path):
 
 def test_a_closed_output_pipe_is_one_line(tmp_path):
     gcode = tmp_path / "x.gcode"
-    gcode.write_text("G28\n" + "".join(f"G1 X{i % 100} Y{i % 70} F3000\n" for i in range(20000)))
+    gcode.write_text("G28\n" + "".join(f"G1 X{i % 100} Y{i % 70} F3000\n" for i in range(2000)))
     exe = Path(sys.executable).parent / "stl2gcode"
     argv = [str(exe)] if exe.exists() else [sys.executable, "-m", "plugin.cli"]
     proc = subprocess.Popen([*argv, "estimate", str(gcode), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    proc.stdout.read(1)
-    proc.stdout.close()  # what `| head -c 1` does
+    proc.stdout.close()  # the reader is gone before the answer comes (`| head` that has read enough)
     err = proc.stderr.read()
     proc.wait(30)
-    assert "Traceback" not in err and "Exception ignored" not in err
-    assert proc.returncode in (0, 2) and len(err.strip().splitlines()) <= 1
+    assert proc.returncode == 2
+    assert err.strip().splitlines() == ["stl2gcode: error: standard output was closed before the end (broken pipe); "
+                                        "the output is incomplete"]
 
 
 # ---------------------------------------------------------------------------------------------
