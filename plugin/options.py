@@ -147,8 +147,7 @@ def analysis_options_for(args, profile, d_max_default: float | None = None):
 def command_inputs(args) -> dict:
     """The input files a command's arguments name (label -> path), for `holeopt.fileio.check_outputs`."""
     names = (("stl", "PART.stl"), ("model", "--model"), ("gcode", "GCODE"), ("requirements", "--requirements"),
-             ("profile", "--profile"), ("material", "--material"), ("prusaslicer_config", "--prusaslicer-config"),
-             ("summary_in", "--summary"))
+             ("profile", "--profile"), ("material", "--material"), ("prusaslicer_config", "--prusaslicer-config"))
     return {label: getattr(args, attr) for attr, label in names if isinstance(getattr(args, attr, None), str)}
 
 
