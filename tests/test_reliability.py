@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 from gcodegen.profile import LINE_BREAKS, SCHEMA, TEMPLATE_KEYS, load_profile, read_prusaslicer_ini, toml_literal
 from holeopt.errors import UserError
 from tests import malformed_corpus as corpus
+from tests.conftest import MODELS
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS = REPO.parent / "shared" / "models"
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                      HealthCheck.too_slow])
 
