@@ -145,12 +145,13 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     """
     from dataclasses import replace as dc_replace
 
-    from gcodegen.pipeline import make_gcode
+    from gcodegen.pipeline import check_part_fits, make_gcode
     from holeopt.analyze import analyze, reoriented, to_json
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
     mesh = load_stl(stl_path)
+    check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options)
     support = str(profile.print.support)
     if analysis.placement is not None:  # printable placements: equals are compared by real build time
@@ -212,11 +213,16 @@ def run_slice(args) -> int:
         raise UserError(f"-o {args.output}: the output should be a .gcode file")
     if args.jobs is not None and args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: give at least 1 (1 = plan the layers in this process)")
+    from plugin.options import check_command_outputs
+
+    check_command_outputs(args, {"-o": args.output, "--summary": args.summary})
     overrides = list(args.overrides) + ([f"print.support={args.support}"] if getattr(args, "support", None) else [])
     profile = load_profile(args.profile, args.material, overrides, args.prusaslicer_config)
     options = analysis_options_for(args, profile)
     doc = slice_file(args.stl, args.output, profile, options, args.layers, args.layer_height, args.comments,
                      jobs=args.jobs)
+    for warning in doc["input"]["warnings"]:  # as analyze reports them
+        print(f"stl2gcode: warning: {args.stl}: {warning}", file=sys.stderr)
     o, lay, g = doc["orientation"], doc["layers"], doc["gcode"]
     hours, rest = divmod(int(round(g["estimated_time_s"])), 3600)
     print(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "

@@ -9,7 +9,7 @@ import pytest
 from gcodegen.profile import (
     SCHEMA,
     all_keys,
-    convert_prusaslicer_placeholders,
+    convert_prusaslicer_template,
     list_profiles,
     load_profile,
     read_prusaslicer_ini,
@@ -115,7 +115,20 @@ def test_unknown_key_names_it_and_suggests():
         ("printer.bed_size=[1]", "list of 2 numbers"),
         ("printer.relative_e=1", "true or false"),
         ("print.perimeters=2.5", "whole number"),
-        ("speeds.travel=-5", "greater than 0"),
+        ("speeds.travel=-5", "speeds.travel must be at least 1 and at most 10000 mm/s"),
+        ("speeds.travel=1e12", "speeds.travel must be at least 1 and at most 10000 mm/s"),
+        ("speeds.travel=9000", "faster than the printer allows: at most 282.843 mm/s"),
+        ("retraction.speed=200", "at most 120 mm/s (limits.max_feedrate E)"),
+        ("speeds.perimeter=0.001", "at least 1"),
+        ("material.temperature=999", "material.temperature must be at least 0 and at most 320 °C"),
+        ("material.first_layer_bed_temperature=200", "at most 130 °C"),
+        ("printer.filament_diameter=1e-6", "printer.filament_diameter must be at least 1 and at most 3.5 mm"),
+        ("retraction.length=1e9", "retraction.length must be at least 0 and at most 20 mm"),
+        ("printer.first_layer_height=0.35", "at most 0.8 × printer.nozzle_diameter"),
+        ("print.extrusion_width=0.001", "print.extrusion_width must be at least 0.05"),
+        ("print.extrusion_width=0.15", "print.extrusion_width (0.15) must be between 0.25 and 1.2 mm"),
+        ('printer.name="MK3S\\nM104 S999"', "printer.name contains a line break (U+000A)"),
+        ('material.name="PLA\u2028G1 Z-5"', "material.name contains a line break (U+2028)"),
         ("cooling.fan_speed=150", "between 0 and 100"),
         ("printer.flavor=marlim", "one of marlin2"),
         ("limits.jerk=[1, 2, 3]", "list of 4 numbers"),
@@ -286,7 +299,8 @@ def test_read_prusaslicer_ini_maps_onto_the_schema(tmp_path):
     assert m["printer"]["name"] == "Original Prusa i3 MK3S & MK3S+"
     start = m["printer"]["start_gcode"]
     assert "\n" in start and "\\n" not in start
-    assert 'M862.3 P "{printer_name}"' in start
+    # the .ini's own printer_model, as PrusaSlicer writes it (the firmware's model check wants "MK3S", not the preset name)
+    assert 'M862.3 P "{"MK3S"}"' in start
     assert "M190 S{first_layer_bed_temperature}" in start
     assert "M109 S{first_layer_temperature}" in start
     assert m["limits"]["max_feedrate"] == [200.0, 200.0, 12.0, 120.0]  # normal mode of "normal,stealth"
@@ -355,9 +369,16 @@ def test_prusaslicer_gcode_footer_is_readable(tmp_path):
     assert m["printer"]["nozzle_diameter"] == 0.6 and m["print"]["infill_density"] == 15.0
 
 
-def test_placeholder_conversion_leaves_macros():
+def test_placeholder_conversion_keeps_macros_in_our_names():
     text = "M104 S[first_layer_temperature_0]\n{if max_layer_z < max_print_height}G1 Z{max_print_height}{endif}\nG1 Y[unknown_thing]"
-    out = convert_prusaslicer_placeholders(text)
+    out = convert_prusaslicer_template(text)
     assert "M104 S{first_layer_temperature}" in out
-    assert "{if max_layer_z < max_print_height}" in out and "{max_height}" in out
-    assert "[unknown_thing]" in out
+    assert "{if max_layer_z < max_height}G1 Z{max_height}{endif}" in out
+    assert "[unknown_thing]" in out  # not a PrusaSlicer name: text
+    with pytest.raises(UserError, match="uses print_settings_id, which is neither"):
+        convert_prusaslicer_template("{if print_settings_id=~/.*QUALITY.*/}x{endif}", {}, "t")
+    out = convert_prusaslicer_template('{if print_settings_id=~/.*QUALITY.*/}M907{endif} P"[printer_model]" Z{z_offset}',
+                                       {"print_settings_id": "0.15mm QUALITY @MK3", "printer_model": "MK3S", "z_offset": "0"})
+    assert out == '{if "0.15mm QUALITY @MK3"=~/.*QUALITY.*/}M907{endif} P"{"MK3S"}" Z{0}'
+
+
