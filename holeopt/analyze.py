@@ -81,8 +81,9 @@ class Analysis:
     hole_search: HoleSearch | None = None
 
 
-def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
-    """Run the whole holeopt method on `mesh`."""
+def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions(), check_oriented=None) -> Analysis:
+    """Run the whole holeopt method on `mesh`. `check_oriented(oriented_mesh)`, when given, is called
+    once the orientation is chosen and before the layers are planned (a slicer checks the bed there)."""
     features = extract_feature_lines(mesh)
     search = find_holes(mesh)
     holes = search.holes
@@ -109,8 +110,8 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions()) -> Analysis:
         candidates = resting_placements(mesh, coefficients, options.layer_thickness, options.objective, options.placement)
         placement = choose_placement(candidates, has_holes=bool(groups), params=options.placement)
         orientation = placed_orientation(optimum, placement)
-    return Analysis(mesh, features, holes, weights, orientation, *_oriented_stage(mesh, holes, orientation, options), options,
-                    optimum, placement, search)
+    return Analysis(mesh, features, holes, weights, orientation, *_oriented_stage(mesh, holes, orientation, options, check_oriented),
+                    options, optimum, placement, search)
 
 
 POLICIES = ("printable", "holes-only")
@@ -131,10 +132,13 @@ def placed_orientation(optimum: Orientation, placement: PlacementChoice) -> Orie
                    certified=bool(closed), error_bound=float(bound))
 
 
-def _oriented_stage(mesh: Mesh, holes: list[Hole], orientation: Orientation, options: AnalyzeOptions) -> tuple:
+def _oriented_stage(mesh: Mesh, holes: list[Hole], orientation: Orientation, options: AnalyzeOptions,
+                    check_oriented=None) -> tuple:
     """(oriented, table, misaligned, cusp_all, cusp_holes, hole_ve, hole_ve_original) of `mesh` turned
     by `orientation.rotation`: the steps of `analyze` after the orientation search."""
     oriented = mesh.transformed(orientation.rotation)
+    if check_oriented is not None:
+        check_oriented(oriented)
     flat = layer_table.flat_face_heights(oriented) if options.objective == "flat-aware" else None
     table, misaligned = layer_table.hole_aware_layers(
         oriented,

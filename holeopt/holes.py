@@ -415,14 +415,16 @@ def _wide_patches(mesh: Mesh, member: np.ndarray, pairs: np.ndarray, axis: np.nd
 def _arcs_by_label(angles: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """(L,) for each label 0..L−1 of (N,) `labels`, the arc its (N,) `angles` (radians) span on the
     circle: 2π less their largest gap (0 for a label with one angle)."""
-    count = int(labels.max()) + 1 if len(labels) else 0
+    if len(labels) == 0:
+        return np.zeros(0)
+    count = int(labels.max()) + 1
     order = np.lexsort((angles, labels))
     a, lab = angles[order], labels[order]
     first = np.flatnonzero(np.concatenate([[True], lab[1:] != lab[:-1]]))
     last = np.concatenate([first[1:], [len(a)]]) - 1
     inner = np.diff(a)
     inner[last[:-1]] = 0.0  # no gap across two labels
-    widest = np.maximum.reduceat(np.concatenate([inner, [0.0]]), first) if len(a) else np.zeros(0)
+    widest = np.maximum.reduceat(np.concatenate([inner, [0.0]]), first)
     wrap = a[first] + 2 * np.pi - a[last]
     arcs = np.zeros(count)
     arcs[lab[first]] = np.where(last > first, 2 * np.pi - np.maximum(widest, wrap), 0.0)

@@ -61,6 +61,7 @@ class PlacementParams:
     max_overhang_ratio: float = 1.2
     overhang_slack_mm2: float = 20.0
     support_angle: float = 45.0  # steepest unsupported overhang, degrees from vertical (Cura's support_angle)
+    bed: tuple[float, float, float] | None = None  # printable X, Y, Z, mm; None: any size fits
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +73,8 @@ class Placement:
         rotation: (3, 3), v ↦ R·v. build_direction: (3,) u = Rᵀ·e_z, part coordinates.
         theta_x, theta_y: the paper's angles of `rotation` (Ry(θy)·Rx(θx)), degrees.
         wve: mm³. height: mm. contact_mm2: flat area on the bed. overhang_mm2: area needing support,
-        seen from above. stable: rests by itself on real contact.
+        seen from above. stable: rests by itself on real contact. fits: fits the bed (PlacementParams.bed),
+        turned about Z as needed.
     """
 
     label: str
@@ -85,6 +87,7 @@ class Placement:
     contact_mm2: float
     overhang_mm2: float
     stable: bool
+    fits: bool = True
 
     @property
     def as_shipped(self) -> bool:
@@ -134,7 +137,7 @@ def resting_placements(mesh: Mesh, coefficients: np.ndarray, layer_thickness: fl
         a = angles_for_direction(rotation.T @ np.array([0.0, 0.0, 1.0]))
         theta_y = a.theta_y + (180.0 if a.flipped else 0.0)
         out.append(Placement(label, rotation, rotation.T @ np.array([0.0, 0.0, 1.0]), a.theta_x, theta_y,
-                             float(value), *measured))
+                             float(value), *measured, fits_bed(mesh, rotation, params.bed)))
     return out
 
 
@@ -210,6 +213,16 @@ def measure(mesh: Mesh, rotation: np.ndarray, centre: np.ndarray, params: Placem
     return height, contact, overhang, bool(stable)
 
 
+def fits_bed(mesh: Mesh, rotation: np.ndarray, bed: tuple[float, float, float] | None) -> bool:
+    """Does `mesh` turned by `rotation` (3, 3) fit a bed of `bed` = (X, Y, Z) mm, as placed or turned
+    a quarter about Z? (None: any size fits.)"""
+    if bed is None:
+        return True
+    size = np.ptp(mesh.vertices @ rotation.T, axis=0)
+    x, y, z = (float(v) for v in bed)
+    return bool(size[2] <= z and ((size[0] <= x and size[1] <= y) or (size[0] <= y and size[1] <= x)))
+
+
 def _over_contact(mesh: Mesh, rotation: np.ndarray, on_bed: np.ndarray, centre: np.ndarray) -> bool:
     """Does the centre of mass, seen from above, lie inside the convex hull of the bed contact (less
     STABILITY_MARGIN_MM)?"""
@@ -224,8 +237,8 @@ def _over_contact(mesh: Mesh, rotation: np.ndarray, on_bed: np.ndarray, centre: 
 def choose_placement(candidates: list[Placement], has_holes: bool, params: PlacementParams = PlacementParams()) -> PlacementChoice:
     """The placement to print (module docstring), with the reference it was judged against and why."""
     shipped = candidates[0]
-    stable = [c for c in candidates if c.stable]
-    if shipped.stable or not stable:
+    stable = [c for c in candidates if c.stable and c.fits]
+    if (shipped.stable and shipped.fits) or not stable:
         reference = shipped
     else:
         reference = max(stable, key=lambda c: (round(c.contact_mm2, 6), -round(c.overhang_mm2, 6), -round(c.height, 6)))
@@ -261,6 +274,8 @@ def _blocked(c: Placement, reference: Placement, params: PlacementParams) -> str
     """Why `c` may not replace `reference` (None: it may)."""
     if c is reference:
         return None
+    if not c.fits:
+        return "does not fit the bed"
     if not c.stable:
         return "does not rest on a face by itself" if c.contact_mm2 < MIN_CONTACT_MM2 else "would tip over"
     gain = _gain(c, reference)
@@ -282,8 +297,9 @@ def _describe(c: Placement) -> str:
 
 
 def _kept(reference: Placement, why: str) -> str:
-    where = "kept as shipped" if reference.as_shipped else f"placed {reference.label} (the part does not rest as shipped)"
-    return f"{where}: {why}"
+    if reference.as_shipped:
+        return f"kept as shipped: {why}"
+    return f"placed {reference.label} (as shipped the part does not rest on the bed or does not fit it): {why}"
 
 
 def _best_refusal(candidates: list[Placement], blocked: tuple[str | None, ...], reference: Placement) -> str:

@@ -160,6 +160,7 @@ def placement_params(profile):
         min_gain=float(o["min_gain"]) / 100.0, tie=float(o["tie"]) / 100.0, max_height_ratio=float(o["max_height_ratio"]),
         min_contact_ratio=float(o["min_contact_ratio"]), max_overhang_ratio=float(o["max_overhang_ratio"]),
         overhang_slack_mm2=float(o["overhang_slack"]), support_angle=float(profile.print.support_angle),
+        bed=(*(float(v) for v in profile.printer.bed_size), float(profile.printer.max_height)),
     )
 
 

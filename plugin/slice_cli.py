@@ -145,14 +145,14 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     """
     from dataclasses import replace as dc_replace
 
-    from gcodegen.pipeline import check_part_fits, make_gcode
+    from gcodegen.pipeline import bed_placement, check_part_fits, make_gcode
     from holeopt.analyze import analyze, reoriented, to_json
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
     mesh = load_stl(stl_path)
     check_part_fits(mesh, profile, options.orientation)
-    analysis = analyze(mesh, options)
+    analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
     support = str(profile.print.support)
     if analysis.placement is not None:  # printable placements: equals are compared by real build time
         every = [_placement_candidate(p) for p in analysis.placement.equals]

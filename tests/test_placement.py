@@ -120,7 +120,22 @@ def test_an_unstable_as_shipped_orientation_is_not_the_reference():
     assert not choice.candidates[0].stable
     assert choice.reference.stable and choice.chosen is choice.reference
     assert choice.reference.contact_mm2 == pytest.approx(600.0, rel=1e-6)
-    assert "does not rest as shipped" in choice.reason
+    assert "as shipped the part does not rest on the bed" in choice.reason
+
+
+def test_placements_that_miss_the_bed_are_refused():
+    """The plate with a side hole on a bed too low to stand it up: standing it on edge is refused for
+    the bed, whatever the gain; on a bed too small for it as shipped, it is placed where it fits."""
+    mesh = plate_with_side_hole()
+    coefficients = np.where(np.arange(len(mesh.faces)) >= 0, 0.5, 0.0)
+    loose = PlacementParams(max_height_ratio=100.0, min_contact_ratio=0.0, max_overhang_ratio=100.0, bed=(200.0, 200.0, 30.0))
+    choice = choose_placement(resting_placements(mesh, coefficients, 0.1, "flat-aware", loose), True, loose)
+    assert choice.chosen.as_shipped
+    stand = [why for c, why in zip(choice.candidates, choice.blocked) if abs(c.build_direction[0]) > 0.99]
+    assert stand and all(why == "does not fit the bed" for why in stand)
+    narrow = PlacementParams(bed=(45.0, 45.0, 100.0))  # 60 mm long: it fits only standing on its end
+    choice = choose_placement(resting_placements(mesh, coefficients, 0.1, "flat-aware", narrow), True, narrow)
+    assert not choice.candidates[0].fits and choice.reference.fits and not choice.chosen.as_shipped
 
 
 def test_measure_counts_bed_contact_overhang_and_stability():

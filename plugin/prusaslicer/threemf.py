@@ -592,11 +592,11 @@ def export_3mf(stl_path: str | os.PathLike, out_path: str | os.PathLike, profile
     from holeopt.fileio import atomic_write_bytes
     from holeopt.mesh import load_stl
 
-    from gcodegen.pipeline import check_part_fits
+    from gcodegen.pipeline import bed_placement, check_part_fits
 
     mesh = load_stl(stl_path)
     check_part_fits(mesh, profile, options.orientation)
-    analysis = analyze(mesh, options)
+    analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
     name = Path(os.fspath(stl_path)).stem
     project = build_project(
         analysis.oriented.vertices, analysis.oriented.faces, analysis.table.tops, analysis.table.heights,

@@ -138,7 +138,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
     from holeopt.analyze import analyze
     from holeopt.fileio import atomic_write_bytes, atomic_write_text
     from holeopt.mesh import load_stl
-    from gcodegen.pipeline import check_part_fits
+    from gcodegen.pipeline import bed_placement, check_part_fits
     from holeopt.progress import Progress
     from plugin.report import figures
     from plugin.report.html import render_html
@@ -149,7 +149,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
     with Progress("report", 13, enabled=progress) as bar:
         mesh = load_stl(stl_path)
         check_part_fits(mesh, profile, options.orientation)
-        analysis = analyze(mesh, options)
+        analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
         bar.advance()
         cases = make_cases(analysis, layer_height)
         for case in cases:
