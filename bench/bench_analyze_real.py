@@ -6,8 +6,9 @@ functions `holeopt.analyze.analyze` calls, so the table follows whatever `analyz
 
 * load: `holeopt.mesh.load_stl` (not part of analyze);
 * features: `extract_feature_lines` (dihedral angles, tensor voting);
-* holes: `detect_holes`;
+* holes: `find_holes`;
 * orientation: `optimize_orientation` (the exact search by default);
+* placement: `resting_placements` and `choose_placement` (--orient auto's printable placements);
 * layers: `_oriented_stage` (rotation, flat faces, hole-aware layer table, cusps, per-hole VE);
 * analyze: the whole `analyze()` call (the stages plus weights and coefficients); analyze CPU: its
   process CPU time (all threads), less disturbed by other work than the wall clock.
@@ -33,7 +34,7 @@ os.environ.setdefault("STL2GCODE_JOBS", "1")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 MODELS = "/work/shared/models"
-STAGES = ("features", "holes", "orientation", "layers")
+STAGES = ("features", "holes", "orientation", "placement", "layers")
 GOAL_SECONDS = 1.0
 
 
@@ -46,8 +47,8 @@ def real_parts(models_dir: str = MODELS) -> list[str]:
 class _StageTimer:
     """Wraps the stage functions in holeopt.analyze's namespace; records seconds per call."""
 
-    NAMES = {"features": "extract_feature_lines", "holes": "detect_holes",
-             "orientation": "optimize_orientation", "layers": "_oriented_stage"}
+    NAMES = {"features": "extract_feature_lines", "holes": "find_holes",
+             "orientation": "optimize_orientation", "placement": "resting_placements", "layers": "_oriented_stage"}
 
     def __init__(self):
         import holeopt.analyze as module

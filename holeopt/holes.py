@@ -225,7 +225,8 @@ def find_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> HoleSearch:
 class _Smooth:
     """Where the mesh is smooth: curved (F,) bool — facets across one of whose edges the surface turns
     by an angle a cylinder wall takes, and their neighbours (the other half of a wall's quad,
-    coplanar with it); and the edges (k, 2) of facet pairs that turn by at most max_turn_deg."""
+    coplanar with it); and the pairs (k, 2) of curved facets sharing an edge across which the surface
+    turns by at most max_turn_deg."""
 
     curved: np.ndarray
     pairs: np.ndarray
@@ -244,8 +245,9 @@ def smooth_structure(mesh: Mesh, params: HoleParams) -> _Smooth:
     curved[mesh.edge_faces[bends].reshape(-1)] = True
     near = e[curved[f0[e]] | curved[f1[e]]]
     curved[mesh.edge_faces[near].reshape(-1)] = True
-    smooth = e[turn <= params.max_turn_deg]
-    return _Smooth(curved & mesh.valid, mesh.edge_faces[smooth])
+    curved &= mesh.valid
+    pairs = mesh.edge_faces[e[turn <= params.max_turn_deg]]
+    return _Smooth(curved, pairs[curved[pairs[:, 0]] & curved[pairs[:, 1]]])
 
 
 def candidate_axes(mesh: Mesh, params: HoleParams) -> np.ndarray:
@@ -254,24 +256,25 @@ def candidate_axes(mesh: Mesh, params: HoleParams) -> np.ndarray:
     each at least AXIS_SEPARATION_DEG from those before it."""
     votes, weights, normals = axis_votes(mesh, params)
     axes = list(np.eye(3))
-    if len(votes):
-        keys = _direction_keys(votes)
-        uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-        support = np.bincount(inverse, weights, len(uniq))
-        near = _neighbour_direction_bins(uniq)
-        pooled = np.array([support[k].sum() for k in near])
-        cos_sep = np.cos(np.radians(AXIS_SEPARATION_DEG))
-        by_bin = np.argsort(inverse, kind="stable")  # the votes of bin k: by_bin[first[k]:first[k + 1]]
-        first = np.concatenate([[0], np.cumsum(counts)])
-        for b in np.lexsort((uniq, -pooled)):
-            if counts[near[b]].sum() < params.min_votes:
-                break
-            members = np.concatenate([by_bin[first[k]:first[k + 1]] for k in near[b]])
-            axis = _unit((votes[members] * weights[members, None]).sum(axis=0))
-            # a wall's voters face all around its axis; a fillet's meridians vote for axes they contain
-            if (all(abs(axis @ a) < cos_sep for a in axes)
-                    and _arc_of(normals[members], axis) >= VOTE_SPREAD * params.report_coverage_deg):
-                axes.append(axis)
+    if len(votes) == 0:
+        return np.array(axes)
+    keys = _direction_keys(votes)
+    uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    support = np.bincount(inverse, weights, len(uniq))
+    pos, hit = _neighbour_direction_bins(uniq)  # (U, 9) each: the 3×3 neighbourhood of every bin
+    pooled = np.where(hit, support[pos], 0.0).sum(axis=1)
+    pooled_counts = np.where(hit, counts[pos], 0).sum(axis=1)
+    peak = (pooled_counts >= params.min_votes) & (pooled >= np.where(hit, pooled[pos], 0.0).max(axis=1))
+    cos_sep = np.cos(np.radians(AXIS_SEPARATION_DEG))
+    by_bin = np.argsort(inverse, kind="stable")  # the votes of bin k: by_bin[first[k]:first[k + 1]]
+    first = np.concatenate([[0], np.cumsum(counts)])
+    for b in np.flatnonzero(peak)[np.lexsort((uniq[peak], -pooled[peak]))]:
+        members = np.concatenate([by_bin[first[k]:first[k + 1]] for k in pos[b][hit[b]]])
+        axis = _unit((votes[members] * weights[members, None]).sum(axis=0))
+        # a wall's voters face all around its axis; a fillet's meridians vote for axes they contain
+        if (all(abs(axis @ a) < cos_sep for a in axes)
+                and _arc_of(normals[members], axis) >= VOTE_SPREAD * params.report_coverage_deg):
+            axes.append(axis)
             if len(axes) >= MAX_AXES:
                 break
     return np.array(axes)
@@ -279,8 +282,9 @@ def candidate_axes(mesh: Mesh, params: HoleParams) -> np.ndarray:
 
 #: candidate axes closer than this are one (the wall fit finds the exact axis near either)
 AXIS_SEPARATION_DEG = 3.0
-#: at most this many candidate axes per mesh (X, Y, Z and the fullest vote peaks)
-MAX_AXES = 16
+#: at most this many candidate axes per mesh (X, Y, Z and the fullest vote peaks; on the shared real
+#: parts only the first peak ever held a hole)
+MAX_AXES = 12
 
 
 def axis_votes(mesh: Mesh, params: HoleParams) -> tuple[np.ndarray, np.ndarray]:
@@ -349,15 +353,15 @@ def _direction_keys(axis: np.ndarray) -> np.ndarray:
     return (face * (2 * span + 1) + qa + span) * (2 * span + 1) + qb + span
 
 
-def _neighbour_direction_bins(uniq: np.ndarray) -> list[np.ndarray]:
-    """For each occupied direction bin, the indices (into uniq) of it and its occupied 3×3 neighbours."""
+def _neighbour_direction_bins(uniq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((U, 9) indices into `uniq`, (U, 9) bool occupied) of each occupied direction bin's 3×3
+    neighbourhood (itself included)."""
     span = int(round(1.0 / DIRECTION_BIN)) + 2
     width = 2 * span + 1
     offsets = np.array([da * width + db for da in (-1, 0, 1) for db in (-1, 0, 1)])
     candidates = uniq[:, None] + offsets[None, :]
     pos = np.searchsorted(uniq, candidates).clip(0, len(uniq) - 1)
-    hit = uniq[pos] == candidates
-    return [pos[i][hit[i]] for i in range(len(uniq))]
+    return pos, uniq[pos] == candidates
 
 
 # ------------------------------------------------------------------------------- circles along an axis
@@ -386,6 +390,8 @@ def _walls_along(mesh: Mesh, axis: np.ndarray, smooth: _Smooth, claimed: np.ndar
     return walls
 
 
+#: a patch with fewer facets holds no hole wall (an 8-sided prism hole has 16)
+MIN_PATCH_FACETS = 8
 #: a patch holds at most this many circles (a slot joining bores, a dog bone)
 MAX_CIRCLES_PER_PATCH = 4
 #: a patch (or a circle's facets) is fitted only when its normals turn around the axis by this
@@ -408,7 +414,7 @@ def _wide_patches(mesh: Mesh, member: np.ndarray, pairs: np.ndarray, axis: np.nd
     splits = np.flatnonzero(np.diff(labels[order])) + 1
     wide_label = np.flatnonzero(np.degrees(arcs) >= VOTE_SPREAD * params.report_coverage_deg)
     groups = np.split(order, splits)
-    wide = [facets[groups[k]] for k in wide_label if len(groups[k]) >= 3]
+    wide = [facets[groups[k]] for k in wide_label if len(groups[k]) >= MIN_PATCH_FACETS]
     return sorted(wide, key=lambda p: (-float(mesh.areas[p].sum()), int(p[0])))
 
 
@@ -560,8 +566,8 @@ def _verify(mesh: Mesh, seeds: np.ndarray, start, claimed: np.ndarray, params: H
     the pieces that hold seeds, then collect the facets on it within the tolerance."""
     first = _straight_if_mostly(mesh, seeds, start[0], params)
     fit = _trimmed_fit(mesh.vertices[np.unique(mesh.faces[first])], start, params)
-    if fit is None:
-        return []
+    if fit is None or _coverage_deg(mesh, first, fit[0], fit[1]) < VOTE_SPREAD * params.report_coverage_deg:
+        return []  # the seeds on their own cylinder are an arc too short to grow into a wall worth reporting
     for band in ROUGH_BANDS:
         on = _wall_facets(mesh, *fit, params, band * fit[2] + _tolerance(fit[2], params)) & ~claimed
         seeded = [p for p in _pieces(mesh, np.flatnonzero(on)) if np.isin(p, seeds).any()]
@@ -577,9 +583,16 @@ def _verify(mesh: Mesh, seeds: np.ndarray, start, claimed: np.ndarray, params: H
     for piece in _pieces(mesh, _straight_if_mostly(mesh, on, axis, params)):
         if len(piece) < 2:
             continue
+        coverage = _coverage_deg(mesh, piece, axis, origin)
+        if coverage < MIN_PIECE_DEG and not np.isin(piece, seeds).any():
+            continue  # a few facets elsewhere on the cylinder: no part of a wall worth a name
         lo, hi = _axial_span(mesh, piece, axis, origin)
-        walls.append(Wall(axis, origin, radius, (lo, hi), _coverage_deg(mesh, piece, axis, origin), piece))
+        walls.append(Wall(axis, origin, radius, (lo, hi), coverage, piece))
     return walls
+
+
+#: pieces of a cylinder away from the seeds are kept when they surround at least this much of it
+MIN_PIECE_DEG = 60.0
 
 
 def _straight_if_mostly(mesh: Mesh, facets: np.ndarray, axis: np.ndarray, params: HoleParams) -> np.ndarray:
@@ -590,8 +603,10 @@ def _straight_if_mostly(mesh: Mesh, facets: np.ndarray, axis: np.ndarray, params
     if straight.all() or straight.sum() < 3:
         return facets
     origin = mesh.centroids[facets].mean(axis=0)  # near enough the axis to tell the arcs apart
-    alone = _coverage_deg(mesh, facets[straight], axis, origin)
-    if alone < _coverage_deg(mesh, facets, axis, origin) - STRAIGHT_GAP_DEG:
+    start, length = _facet_arcs(mesh, facets, axis, origin)
+    both = np.concatenate([np.zeros(len(facets), dtype=np.int64), np.ones(int(straight.sum()), dtype=np.int64)])
+    every, alone = _union_lengths(np.concatenate([start, start[straight]]), np.concatenate([length, length[straight]]), both, 2)
+    if np.degrees(alone) < np.degrees(every) - STRAIGHT_GAP_DEG:
         return facets  # the tilted facets close gaps: they are wall (banded, twisted)
     return facets[straight]
 
@@ -693,7 +708,10 @@ def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: i
             return None
         ru, rv = x / d, y / d
         jac = np.column_stack([-ru, -rv, -ru * z, -rv * z, -np.ones_like(d)])
-        step, *_ = np.linalg.lstsq(jac, -(d - radius), rcond=1e-9)
+        try:  # normal equations: five unknowns, well scaled (z is centred)
+            step = np.linalg.solve(jac.T @ jac + 1e-12 * np.eye(5), -(jac.T @ (d - radius)))
+        except np.linalg.LinAlgError:
+            step, *_ = np.linalg.lstsq(jac, -(d - radius), rcond=1e-9)
         origin = origin + step[0] * u + step[1] * v
         axis = _unit(axis + step[2] * u + step[3] * v)
         radius += step[4]
@@ -705,7 +723,7 @@ def _fit_cylinder(points: np.ndarray, axis, origin, radius: float, iterations: i
 
 
 #: a cylinder is fitted to at most this many of a wall's vertices
-FIT_POINTS = 1500
+FIT_POINTS = 800
 
 
 def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, float]:
@@ -715,43 +733,60 @@ def _axial_span(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[float, fl
 
 def _coverage_deg(mesh: Mesh, facets: np.ndarray, axis, origin) -> float:
     """Arc of the axis that the wall of `facets` surrounds, degrees, as a cross-section sees it: at
-    each of COVERAGE_LEVELS heights across the wall, the union of the angular intervals of the
-    facets that reach that height; the widest of them (a bore cut open over part of its length is
-    closed where it is whole)."""
+    heights between the facets' ends (at most COVERAGE_LEVELS), the union of the angular intervals
+    of the facets that reach that height; the widest of them (a bore cut open over part of its
+    length is closed where it is whole)."""
+    start, length = _facet_arcs(mesh, facets, axis, origin)
+    axial = (mesh.vertices[mesh.faces[facets]] - origin) @ axis
+    low, high = axial.min(axis=1), axial.max(axis=1)
+    # the union changes only where a facet starts or ends: look between every two such heights (a
+    # ring of vertices a float32 rounding apart is one height)
+    ends = np.unique(np.round(np.concatenate([low, high]) / LEVEL_SNAP_MM)) * LEVEL_SNAP_MM
+    levels = 0.5 * (ends[1:] + ends[:-1]) if len(ends) > 1 else ends
+    if len(levels) > COVERAGE_LEVELS:
+        levels = levels[np.linspace(0, len(levels) - 1, COVERAGE_LEVELS).astype(np.int64)]
+    reach = (low[None, :] <= levels[:, None] + LEVEL_SNAP_MM) & (high[None, :] >= levels[:, None] - LEVEL_SNAP_MM)
+    level, facet = np.nonzero(reach)
+    if len(facet) == 0:
+        return 0.0
+    return float(np.degrees(_union_lengths(start[facet], length[facet], level, len(levels)).max()))
+
+
+#: at most this many heights at which a wall's coverage is measured (between facet ends), and the
+#: distance within which facet ends are one height, mm
+COVERAGE_LEVELS = 40
+LEVEL_SNAP_MM = 1e-3
+
+
+def _facet_arcs(mesh: Mesh, facets: np.ndarray, axis, origin) -> tuple[np.ndarray, np.ndarray]:
+    """((k,) start angles in [0, 2π), (k,) lengths) of the arcs about the axis through `origin` (3,)
+    along `axis` (3,) that the corners of each of `facets` (k,) span, radians."""
     u, v = _perpendicular(axis)
     corners = mesh.vertices[mesh.faces[facets]] - origin  # (k, 3, 3)
-    angle = np.arctan2(corners @ v, corners @ u)  # (k, 3)
-    middle = np.arctan2((corners @ v).mean(axis=1), (corners @ u).mean(axis=1))
-    rel = np.angle(np.exp(1j * (angle - middle[:, None])))
-    start = np.mod(middle + rel.min(axis=1), 2 * np.pi)
-    length = rel.max(axis=1) - rel.min(axis=1)
-    axial = corners @ axis
-    low, high = axial.min(axis=1), axial.max(axis=1)
-    levels = low.min() + (high.max() - low.min()) * (np.arange(COVERAGE_LEVELS) + 0.5) / COVERAGE_LEVELS
-    best = 0.0
-    for z in levels:
-        reach = (low <= z) & (high >= z)
-        if reach.any():
-            best = max(best, _union_length(start[reach], length[reach]))
-    return float(np.degrees(best))
+    cu, cv = corners @ u, corners @ v
+    angle = np.arctan2(cv, cu)  # (k, 3)
+    middle = np.arctan2(cv.mean(axis=1), cu.mean(axis=1))
+    rel = np.mod(angle - middle[:, None] + np.pi, 2 * np.pi) - np.pi
+    return np.mod(middle + rel.min(axis=1), 2 * np.pi), rel.max(axis=1) - rel.min(axis=1)
 
 
-#: heights at which a wall's coverage is measured
-COVERAGE_LEVELS = 9
-
-
-def _union_length(start: np.ndarray, length: np.ndarray) -> float:
-    """Total length of the union of arcs [start, start + length] on a circle of 2π, radians."""
-    start = np.concatenate([start, start - 2 * np.pi])  # arcs crossing 0 also seen from below
+def _union_lengths(start: np.ndarray, length: np.ndarray, group: np.ndarray, groups: int) -> np.ndarray:
+    """(groups,) for each group, the total length of the union of its arcs [start, start + length]
+    on a circle of 2π, radians; arcs (N,) with (N,) group labels in 0..groups−1, in one sweep (each
+    group laid 4π after the one before, so their arcs never meet)."""
+    shift = 4 * np.pi * group
+    start = np.concatenate([start + shift, start - 2 * np.pi + shift])  # arcs crossing 0 also seen from below
     length = np.concatenate([length, length])
-    order = np.argsort(start)
-    start, end = start[order], start[order] + length[order]
+    group = np.concatenate([group, group])
+    order = np.argsort(start, kind="stable")
+    start, end, group = start[order], start[order] + length[order], group[order]
     reach = np.maximum.accumulate(end)
     new = np.concatenate([[True], start[1:] > reach[:-1]])
-    lo = start[new]
-    hi = np.maximum.reduceat(end, np.flatnonzero(new))
-    lo, hi = np.clip(lo, 0.0, 2 * np.pi), np.clip(hi, 0.0, 2 * np.pi)
-    return float(np.clip(hi - lo, 0.0, None).sum())
+    first = np.flatnonzero(new)
+    base = 4 * np.pi * group[first]
+    lo = np.clip(start[first] - base, 0.0, 2 * np.pi)
+    hi = np.clip(np.maximum.reduceat(end, first) - base, 0.0, 2 * np.pi)
+    return np.bincount(group[first], np.clip(hi - lo, 0.0, None), groups)
 
 
 # --------------------------------------------------------------------------- pieces, steps, holes
