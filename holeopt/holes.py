@@ -864,6 +864,14 @@ class _Surface:
 SKEW_RAY = np.array([0.5773502691896258, 0.5773502691896258, 0.5773502691896258]) + np.array([1e-3, -2e-3, 3e-4])
 
 
+def _coaxial_groups(walls: list[Wall], params: HoleParams, same_radius: bool, joins) -> list[list[int]]:
+    """Indices of `walls` in groups linked by coaxial pairs (of the same radius, or of other radii)
+    for which joins(a, b, gap) holds (gap: `_gap(a, b)`)."""
+    pairs = [(i, j) for i, a in enumerate(walls) for j in range(i + 1, len(walls))
+             if _coaxial(a, walls[j], params, same_radius) and joins(a, walls[j], _gap(a, walls[j]))]
+    return _union_find_groups(len(walls), pairs)
+
+
 def _union_find_groups(n: int, pairs: list[tuple[int, int]]) -> list[list[int]]:
     a = np.array([p[0] for p in pairs], dtype=np.int64)
     b = np.array([p[1] for p in pairs], dtype=np.int64)
@@ -877,19 +885,14 @@ def _union_find_groups(n: int, pairs: list[tuple[int, int]]) -> list[list[int]]:
 def _merge_pieces(mesh: Mesh, surface: _Surface, walls: list[Wall], params: HoleParams) -> list[Wall]:
     """Pieces of one cylinder become one wall where their spans overlap or the axis runs through open
     space between them (a bore split by a slot, a groove or a cross bore)."""
-    pairs = []
-    for i, a in enumerate(walls):
-        for j in range(i + 1, len(walls)):
-            b = walls[j]
-            if not _coaxial(a, b, params, same_radius=True):
-                continue
-            gap = _gap(a, b)
-            if gap[1] <= gap[0]:  # side by side: a wall cut lengthwise
-                pairs.append((i, j))
-            elif min(a.coverage_deg, b.coverage_deg) >= params.report_coverage_deg and surface.open_between(a, gap):
-                pairs.append((i, j))  # one after the other along the axis, open space between
+    def joins(a: Wall, b: Wall, gap: tuple[float, float]) -> bool:
+        if gap[1] <= gap[0]:  # side by side: a wall cut lengthwise
+            return True
+        # one after the other along the axis, open space between
+        return min(a.coverage_deg, b.coverage_deg) >= params.report_coverage_deg and surface.open_between(a, gap)
+
     merged = []
-    for group in _union_find_groups(len(walls), pairs):
+    for group in _coaxial_groups(walls, params, True, joins):
         if len(group) == 1:
             merged.append(walls[group[0]])
             continue
@@ -907,17 +910,11 @@ def _group_steps(surface: _Surface, walls: list[Wall], params: HoleParams) -> li
     """Coaxial walls of other radii joined through open space along the axis, within
     max(step_gap, the smaller radius): the steps of one hole. Each group lists its principal
     (deepest) wall first, then the others along the axis."""
-    pairs = []
-    for i, a in enumerate(walls):
-        for j in range(i + 1, len(walls)):
-            b = walls[j]
-            if not _coaxial(a, b, params, same_radius=False):
-                continue
-            gap = _gap(a, b)
-            if gap[1] - gap[0] <= max(params.step_gap, min(a.radius, b.radius)) and surface.open_between(a, gap):
-                pairs.append((i, j))
+    def joins(a: Wall, b: Wall, gap: tuple[float, float]) -> bool:
+        return gap[1] - gap[0] <= max(params.step_gap, min(a.radius, b.radius)) and surface.open_between(a, gap)
+
     groups = []
-    for group in _union_find_groups(len(walls), pairs):
+    for group in _coaxial_groups(walls, params, False, joins):
         members = [walls[k] for k in group]
         principal = max(members, key=lambda w: (round(w.depth, 6), -w.radius))
         others = sorted((w for w in members if w is not principal), key=lambda w: float((w.center - principal.origin) @ principal.axis))

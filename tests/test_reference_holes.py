@@ -12,6 +12,7 @@ pytest.importorskip("manifold3d", reason="the CSG fixtures need manifold3d: pip 
 
 from tests.conftest import model_params  # noqa: E402
 from tests.fixtures import parts as P  # noqa: E402
+from tests.fixtures.tessellations import closed_and_outward, tube  # noqa: E402
 from tests.reference import evaluate as E  # noqa: E402
 from tests.reference import section_holes as S  # noqa: E402
 
@@ -140,64 +141,13 @@ def test_inner_loops_are_the_interior_rings_of_the_section():
 # meshes built here
 
 
-def banded_tube(inner: float, outer: float, height: float, segments: int, bands: int) -> np.ndarray:
-    """(F, 3, 3) tube along Z, z ∈ [0, height], both walls tessellated in bands: `bands` + 1 rings of
-    `segments` vertices, each ring turned half a segment from the one below, neighbouring rings
-    joined by a zigzag of triangles; flat annular caps. Closed, outward normals."""
-    turn = math.pi / segments
-    angles = 2 * math.pi * np.arange(segments) / segments
-    heights = np.linspace(0.0, height, bands + 1)
-
-    def ring(radius, k):
-        a = angles + k * turn
-        return np.column_stack([radius * np.cos(a), radius * np.sin(a), np.full(segments, heights[k])])
-
-    j, nxt = np.arange(segments), (np.arange(segments) + 1) % segments
-    facets = []
-    for radius, outward in ((outer, 1.0), (inner, -1.0)):
-        for k in range(bands):
-            low, high = ring(radius, k), ring(radius, k + 1)
-            facets += [np.stack([low[j], low[nxt], high[j]], axis=1), np.stack([high[j], low[nxt], high[nxt]], axis=1)]
-    for k in (0, bands):
-        i, o = ring(inner, k), ring(outer, k)
-        facets += [np.stack([i[j], o[j], o[nxt]], axis=1), np.stack([i[j], o[nxt], i[nxt]], axis=1)]
-    triangles = np.concatenate(facets)
-    return _outward(triangles, inner, outer, height)
-
-
-def _outward(triangles: np.ndarray, inner: float, outer: float, height: float) -> np.ndarray:
-    """Flip the facets whose normal disagrees with the tube's outside at their centroid."""
-    normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
-    centroid = triangles.mean(axis=1)
-    rho = np.linalg.norm(centroid[:, :2], axis=1)
-    radial = np.column_stack([centroid[:, :2] / rho[:, None], np.zeros(len(rho))])
-    expected = np.where(
-        (np.abs(centroid[:, 2]) < 1e-9)[:, None], [0.0, 0.0, -1.0],
-        np.where((np.abs(centroid[:, 2] - height) < 1e-9)[:, None], [0.0, 0.0, 1.0],
-                 np.where((rho > 0.5 * (inner + outer))[:, None], radial, -radial)),
-    )
-    flip = np.einsum("ij,ij->i", normal, expected) < 0
-    triangles = triangles.copy()
-    triangles[flip] = triangles[flip][:, ::-1]
-    return triangles
-
-
-def _closed_and_outward(triangles: np.ndarray) -> bool:
-    vertices, corners = np.unique(triangles.reshape(-1, 3).round(9), axis=0, return_inverse=True)
-    corners = corners.reshape(-1, 3)
-    directed = np.stack([corners, np.roll(corners, -1, axis=1)], axis=-1).reshape(-1, 2)
-    keys = set(map(tuple, directed))
-    volume = np.einsum("ij,ij->", triangles[:, 0], np.cross(triangles[:, 1], triangles[:, 2])) / 6
-    return len(keys) == len(directed) and all((b, a) in keys for a, b in directed) and volume > 0
-
-
 @pytest.mark.parametrize("segments, bands", [(32, 4), (24, 7), (64, 1)])
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_banded_bore(segments, bands, axis):
     """A tube Ø8/Ø18 x 10 mm whose walls are tessellated in bands: the bore's cut points lie inside
     its circle (by up to r·(1 − cos(π/2n))) but its vertices on it: diameter exact, one bore."""
-    triangles = banded_tube(4.0, 9.0, 10.0, segments, bands)
-    assert _closed_and_outward(triangles)
+    triangles = tube(4.0, 9.0, 10.0, segments, bands, "banded")
+    assert closed_and_outward(triangles)
     triangles = np.roll(triangles + [3.0, 4.0, 5.0], axis - 2, axis=2)  # Z to the chosen axis, cyclically
     bores = S.scan(triangles, SPACING, extra_directions=False).bores
     assert len(bores) == 1
@@ -209,33 +159,8 @@ def test_banded_bore(segments, bands, axis):
     assert E.line_distance(bore.center, np.roll([3.0, 4.0, 0.0], axis - 2), bore.axis) < 1e-3
 
 
-def slotted_bore(coverage_deg: float = 340.0, diameter: float = 8.0, segments: int = 64) -> np.ndarray:
-    """Block [0, 30] x [0, 30] x [0, 10] with a vertical through bore at (15, 15) cut open to the +X face
-    by a slot as wide as the chord the missing (360° − coverage) arc spans."""
-    r = diameter / 2
-    half = r * math.sin(math.radians((360.0 - coverage_deg) / 2))
-    bore = P.cylinder((15, 15, -1), P.TO_Z, r, 12.0, segments)
-    slot = P.box((15, 15 - half, -1), (31, 15 + half, 11))
-    return P.to_triangles(P.subtract(P.box((0, 0, 0), (30, 30, 10)), [bore, slot]))
-
-
-def teardrop_bore(radius: float = 4.0, arc_segments: int = 36) -> np.ndarray:
-    """Block [0, 30] x [0, 20] x [0, 30] with a horizontal teardrop bore along Y through (15, ·, 15): a
-    270° arc of `arc_segments` pieces from 135° round the bottom to 45°, closed by its 45° tangents
-    meeting at the tip (0, r√2) above the centre."""
-    import manifold3d as m3d
-
-    angles = np.radians(135.0 + 270.0 * np.arange(arc_segments + 1) / arc_segments)
-    outline = np.vstack([[0.0, radius * math.sqrt(2)], np.column_stack([np.cos(angles), np.sin(angles)]) * radius])
-    prism = m3d.CrossSection([outline]).extrude(22.0)
-    # local x, y, z to world x, z, -y: the outline's plane is XZ, the prism runs along -Y
-    frame = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-    tool = prism.transform(np.column_stack([frame, [15.0, 21.0, 15.0]]))
-    return P.to_triangles(P.subtract(P.box((0, 0, 0), (30, 20, 30)), [tool]))
-
-
 def test_slotted_bore_is_an_interrupted_circle():
-    bores = S.scan(slotted_bore(340.0), SPACING, extra_directions=False).bores
+    bores = S.scan(P.slotted_block(340.0), SPACING, extra_directions=False).bores
     assert len(bores) == 1
     bore = bores[0]
     assert np.array_equal(bore.axis, [0.0, 0.0, 1.0])
@@ -246,11 +171,11 @@ def test_slotted_bore_is_an_interrupted_circle():
 
 
 def test_a_half_open_bore_is_no_bore():
-    assert S.scan(slotted_bore(200.0), SPACING, extra_directions=False).bores == ()
+    assert S.scan(P.slotted_block(200.0), SPACING, extra_directions=False).bores == ()
 
 
 def test_teardrop_bore_is_its_circular_part():
-    bores = S.scan(teardrop_bore(), SPACING, extra_directions=False).bores
+    bores = S.scan(P.teardrop_block(), SPACING, extra_directions=False).bores
     assert len(bores) == 1
     bore = bores[0]
     assert np.array_equal(bore.axis, [0.0, 1.0, 0.0])
@@ -343,7 +268,7 @@ def test_channel_open_to_the_outside_on_a_finely_cut_wall(coverage, radius):
     whole depth, its arc (found through the corner circles at the scales of ARC_SCALES: the circles
     through neighbouring corners miss it)."""
     triangles = open_channel(coverage, radius)
-    assert _closed_and_outward(triangles)
+    assert closed_and_outward(triangles)
     bores = S.scan(triangles, SPACING, extra_directions=False).bores
     assert len(bores) == 1
     bore = bores[0]
@@ -367,7 +292,7 @@ def test_a_finely_cut_channel_needs_the_arc_scales(monkeypatch):
 ])
 def test_a_narrower_or_drafted_channel_is_no_bore(coverage, radius, top_radius):
     triangles = open_channel(coverage, radius, top_radius=top_radius)
-    assert _closed_and_outward(triangles)
+    assert closed_and_outward(triangles)
     assert S.scan(triangles, SPACING, extra_directions=False).bores == ()
 
 
