@@ -70,7 +70,8 @@ def build_parts(outdir: str, fixtures: bool = True, models: bool = True, large: 
     """Write the benchmark parts as binary STL files into `outdir` and list them.
 
     Fixtures are built with manifold3d (the [test] extra) and saved with holeopt.mesh.save_stl;
-    /work/shared/models/*.stl are used in place (skipped, with a note, when the folder is absent).
+    the STL files of `models_dir` (.stl or .STL; /work/shared/models by default, its voron/ folder
+    with --models) are used in place (skipped, with a note, when the folder is absent).
     """
     parts: list[PartFile] = []
     os.makedirs(outdir, exist_ok=True)
@@ -89,7 +90,7 @@ def build_parts(outdir: str, fixtures: bool = True, models: bool = True, large: 
             fx.save_part(path, part)
             parts.append(PartFile(name, path, "fixture", len(part.triangles), len(part.holes)))
     if models:
-        found = sorted(glob.glob(os.path.join(models_dir, "*.stl")))
+        found = sorted(p for p in glob.glob(os.path.join(models_dir, "*")) if p.lower().endswith(".stl"))
         if not found:
             log(f"note: no models in {models_dir}; skipped")
         for path in found:
