@@ -103,8 +103,9 @@ class PlacementChoice:
 
     blocked: per candidate (same order), None when it was acceptable, else what stopped it.
     equals: the acceptable placements as good as the chosen one for the holes (within `tie`), the
-        chosen first: where there are several, the slicer compares their real build times. Just the
-        chosen one when it is the reference (as shipped wins among equals).
+        chosen first, mirror twins (measuring alike) once: where there are several, the slicer
+        compares their real build times. Just the chosen one when it is the reference (as shipped
+        wins among equals).
     """
 
     chosen: Placement
@@ -253,6 +254,7 @@ def choose_placement(candidates: list[Placement], has_holes: bool, params: Place
     best = min(c.wve for c in accepted)
     equals = sorted((c for c in accepted if c.wve <= best * (1.0 + params.tie) + 1e-12),
                     key=lambda c: (c is not reference, round(c.overhang_mm2, 3), round(c.height, 3), candidates.index(c)))
+    equals = _distinct(equals)
     chosen = equals[0]
     if chosen is reference:
         return PlacementChoice(reference, reference, tuple(candidates), blocked,
@@ -263,6 +265,17 @@ def choose_placement(candidates: list[Placement], has_holes: bool, params: Place
     if len(equals) > 1:
         reason += f"; {len(equals)} placements are within {params.tie:.0%} of its hole error, this one has the least overhang"
     return PlacementChoice(chosen, reference, tuple(candidates), blocked, reason, tuple(equals))
+
+
+def _distinct(placements: list[Placement]) -> list[Placement]:
+    """`placements` less those that measure as one before them (the same WVE, height, bed contact and
+    overhang, to 1e-6): a part's mirror twins print alike, so the slicer need not time both."""
+    out: list[Placement] = []
+    for p in placements:
+        key = np.array([p.wve, p.height, p.contact_mm2, p.overhang_mm2])
+        if not any(np.allclose(key, [q.wve, q.height, q.contact_mm2, q.overhang_mm2], rtol=1e-6, atol=1e-9) for q in out):
+            out.append(p)
+    return out
 
 
 def _gain(candidate: Placement, reference: Placement) -> float:

@@ -98,11 +98,12 @@ def test_flat_face_beats_resting_on_a_boss(tmp_path):
 
 
 def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
-    """Two resting faces equally good for the holes (±X of a cube with a hole along X) are both sliced,
-    with supports off too, and the faster is written: the paper's build-time tie-break."""
-    cube = subtract(box((0, 0, 0), (20, 20, 20)), [cylinder((-1, 10, 10), TO_X, 4.0, 22, 64)])
+    """Two resting faces equally good for the holes (±X of a cube with a hole along X and a notch
+    along one top edge, so they differ) are both sliced, with supports off too, and the faster is
+    written: the paper's build-time tie-break. Mirror twins (the cube without the notch) are one."""
+    notched = subtract(box((0, 0, 0), (20, 20, 20)), [cylinder((-1, 10, 10), TO_X, 4.0, 22, 64), box((16, -1, 16), (21, 21, 21))])
     stl = tmp_path / "cube.stl"
-    save_stl(stl, to_triangles(cube))
+    save_stl(stl, to_triangles(notched))
     doc = slice_file(str(stl), str(tmp_path / "c.gcode"), load_profile("prusa_mk3s", "pla"),
                      AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2))
     o = doc["orientation"]
@@ -110,6 +111,11 @@ def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
     chosen = next(c for c in o["candidates"] if c["chosen"])
     assert chosen["estimated_time_s"] == min(c["estimated_time_s"] for c in o["candidates"])
     assert "turned" in o["choice_reason"] and "sliced with support 'none'" in o["choice_reason"]
+    twins = subtract(box((0, 0, 0), (20, 20, 20)), [cylinder((-1, 10, 10), TO_X, 4.0, 22, 64)])
+    save_stl(stl, to_triangles(twins))
+    doc = slice_file(str(stl), str(tmp_path / "t.gcode"), load_profile("prusa_mk3s", "pla"),
+                     AnalyzeOptions(d_min=0.2, d_max=0.3, first_layer=0.2))
+    assert len(doc["orientation"]["candidates"]) == 1 and "turned" in doc["orientation"]["choice_reason"]
 
 
 def test_choose_breaks_time_ties_by_support():
