@@ -345,17 +345,22 @@ def format_report(analysis: Analysis) -> str:
     return "\n".join(lines)
 
 
+#: flat faces closer than this to a layer top are not worth a line (the JSON lists them all), mm
+MISALIGNED_REPORT_MM = 0.01
+
+
 def misaligned_summary(misaligned, d_min: float) -> str | None:
     """One line on the flat faces no layer top falls on ((z_wanted, z_got, area) each), with what to
     do about it, or None when every flat face is met."""
+    misaligned = [m for m in misaligned if abs(m[1] - m[0]) > MISALIGNED_REPORT_MM]
     if not misaligned:
         return None
-    z = sorted(m[0] for m in misaligned)
-    where = ", ".join(f"{v:.2f}" for v in z[:4]) + (", …" if len(z) > 4 else "")
+    heights = sorted({round(m[0], 2) for m in misaligned})
+    where = ", ".join(f"{v:.2f}" for v in heights[:4]) + (", …" if len(heights) > 4 else "")
     off = max(abs(m[1] - m[0]) for m in misaligned)
     area = sum(m[2] for m in misaligned)
-    faces = "flat face" if len(z) == 1 else "flat faces"
-    return (f"{len(z)} {faces} ({area:.1f} mm² at z = {where} mm) fall inside a layer, up to {off:.3f} mm from its top: "
+    faces = "flat face" if len(misaligned) == 1 else "flat faces"
+    return (f"{len(misaligned)} {faces} ({area:.1f} mm² at z = {where} mm) fall inside a layer, up to {off:.3f} mm from its top: "
             f"a hole's end or the first layer needs a boundary closer than the minimum layer height ({d_min:g} mm); "
             f"a lower --min-layer lets a layer end on them")
 
