@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from holeopt.features import dihedral_angles
 from holeopt.graph import connected_components
 from holeopt.mesh import Mesh
 
@@ -198,8 +199,9 @@ def detect_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> list[Hole]:
 def find_holes(mesh: Mesh, params: HoleParams = HoleParams()) -> HoleSearch:
     """The holes of `mesh` and the circular walls too narrow to count as holes (module docstring)."""
     claimed = np.zeros(len(mesh.faces), dtype=bool)
-    smooth = smooth_structure(mesh, params)
-    walls = [w for axis in candidate_axes(mesh, params) for w in _walls_along(mesh, axis, smooth, claimed, params)]
+    dihedral = dihedral_angles(mesh)
+    smooth = smooth_structure(mesh, dihedral, params)
+    walls = [w for axis in candidate_axes(mesh, dihedral, params) for w in _walls_along(mesh, axis, smooth, claimed, params)]
     surface = _Surface(mesh)
     walls = _merge_pieces(mesh, surface, walls, params)
     holes = [w for w in walls if w.coverage_deg >= params.min_coverage_deg]
@@ -232,14 +234,12 @@ class _Smooth:
     pairs: np.ndarray
 
 
-def smooth_structure(mesh: Mesh, params: HoleParams) -> _Smooth:
-    """The curved facets and smooth facet pairs of `mesh` (see _Smooth)."""
+def smooth_structure(mesh: Mesh, dihedral: np.ndarray, params: HoleParams) -> _Smooth:
+    """The curved facets and smooth facet pairs of `mesh` (see _Smooth), from its (E,) dihedral
+    angles (holeopt.features.dihedral_angles: NaN where an edge is not shared by two valid facets)."""
     f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
-    shared = (mesh.edge_face_count == 2) & (f1 >= 0)
-    shared[shared] &= mesh.valid[f0[shared]] & mesh.valid[f1[shared]]
-    e = np.flatnonzero(shared)
-    cosine = np.einsum("ij,ij->i", mesh.normals[f0[e]], mesh.normals[f1[e]])
-    turn = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+    e = np.flatnonzero(np.isfinite(dihedral))
+    turn = dihedral[e]
     bends = e[(turn >= params.min_turn_deg) & (turn <= params.max_turn_deg)]
     curved = np.zeros(len(mesh.faces), dtype=bool)
     curved[mesh.edge_faces[bends].reshape(-1)] = True
@@ -250,11 +250,11 @@ def smooth_structure(mesh: Mesh, params: HoleParams) -> _Smooth:
     return _Smooth(curved, pairs[curved[pairs[:, 0]] & curved[pairs[:, 1]]])
 
 
-def candidate_axes(mesh: Mesh, params: HoleParams) -> np.ndarray:
+def candidate_axes(mesh: Mesh, dihedral: np.ndarray, params: HoleParams) -> np.ndarray:
     """(D, 3) unit axis directions to look for holes along: X, Y and Z (where most holes of printed
     parts run), then the peaks of the axis votes of neighbouring surface elements, fullest first,
     each at least AXIS_SEPARATION_DEG from those before it."""
-    votes, weights, normals = axis_votes(mesh, params)
+    votes, weights, normals = axis_votes(mesh, dihedral, params)
     axes = list(np.eye(3))
     if len(votes) == 0:
         return np.array(axes)
@@ -287,15 +287,13 @@ AXIS_SEPARATION_DEG = 3.0
 MAX_AXES = 12
 
 
-def axis_votes(mesh: Mesh, params: HoleParams) -> tuple[np.ndarray, np.ndarray]:
+def axis_votes(mesh: Mesh, dihedral: np.ndarray, params: HoleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """((M, 3) sign-normalised axis directions, (M,) weights, (M, 3) the voters' first normals):
     n1 × n2 of facets sharing an edge that runs along it, and of smooth vertices joined by an edge,
     where the normals turn by an angle a cylinder wall takes and enough to be well conditioned
     (weight: sine of the turn)."""
     f0, f1 = mesh.edge_faces[:, 0], mesh.edge_faces[:, 1]
-    shared = (mesh.edge_face_count == 2) & (f1 >= 0)
-    shared[shared] &= mesh.valid[f0[shared]] & mesh.valid[f1[shared]]
-    e = np.flatnonzero(shared)
+    e = np.flatnonzero(np.isfinite(dihedral))  # edges shared by two valid facets
     vertex_normal, smooth = _vertex_normals(mesh, params)
     ends = mesh.edges[e]
     shared_edge = _unit_rows(mesh.vertices[ends[:, 1]] - mesh.vertices[ends[:, 0]])
