@@ -34,6 +34,7 @@ import numpy as np
 
 from holeopt.mesh import Mesh
 from holeopt.orientation import angles_for_direction, rotation_for_direction, wve
+from holeopt.requirements import format_point
 
 #: facets within this of the lowest point, facing down within CONTACT_DEG, touch the bed, mm
 CONTACT_GAP_MM = 0.05
@@ -152,7 +153,7 @@ def _face_directions(mesh: Mesh) -> list[tuple[np.ndarray, str]]:
     if len(areas) == 0:
         return sides
     keep = np.flatnonzero(areas >= FACE_AREA_SHARE * areas.max())[:MAX_FACES]
-    faces = [(-normals[k], f"the {areas[k]:.0f} mm² face facing {_fmt(normals[k])} down") for k in keep]
+    faces = [(-normals[k], f"the {areas[k]:.0f} mm² face facing {format_point(normals[k])} down") for k in keep]
     return sides + faces
 
 
@@ -175,10 +176,6 @@ def flat_patches(mesh: Mesh, coplanar_deg: float = 0.25) -> tuple[np.ndarray, np
     areas = areas[ok]
     order = np.lexsort((normals[:, 2], normals[:, 1], normals[:, 0], -np.round(areas, 6)))
     return normals[order], areas[order]
-
-
-def _fmt(v: np.ndarray) -> str:
-    return "(" + ", ".join(f"{round(float(x), 2) + 0.0:.2f}" for x in v) + ")"
 
 
 def _axis_snapped(rotation: np.ndarray) -> np.ndarray:

@@ -474,7 +474,7 @@ def _margin(diameter: float) -> float:
     return max(MIN_MARGIN_MM, MARGIN_DIAMETER_FRACTION * float(diameter))
 
 
-def _fmt(v, digits: int = 2, sep: str = ", ") -> str:
+def format_point(v, digits: int = 2, sep: str = ", ") -> str:
     """(x, y, z) with fixed decimals, no "-0.00"."""
     return "(" + sep.join(f"{round(float(x), digits) + 0.0:.{digits}f}" for x in v) + ")"
 
@@ -491,7 +491,7 @@ def describe_holes(holes: Sequence[Hole], point: np.ndarray | None = None, limit
     parts = []
     for k in idx[:limit]:
         h = holes[k]
-        text = f"CH{h.id} Ø{float(h.diameter):.2f} axis {_fmt(h.axis, sep=',')} at {_fmt(h.center, 1)}"
+        text = f"CH{h.id} Ø{float(h.diameter):.2f} axis {format_point(h.axis, sep=',')} at {format_point(h.center, 1)}"
         if dist is not None:
             text += f" {dist[k]:.1f} mm away"
         parts.append(text)
@@ -530,9 +530,9 @@ def select_holes(holes: Sequence[Hole], requirements: Requirements) -> dict[str,
         ok = near_ok & dia_ok
         if not ok.any():
             if sel.diameter is not None and near_ok.any():
-                why = f"no hole of Ø{sel.diameter:g} ± {tol:.2g} mm passes near {_fmt(point)}"
+                why = f"no hole of Ø{sel.diameter:g} ± {tol:.2g} mm passes near {format_point(point)}"
             else:
-                why = f"near = {_fmt(point)} is not within max(1 mm, 0.5 × Ø) of any hole's axis"
+                why = f"near = {format_point(point)} is not within max(1 mm, 0.5 × Ø) of any hole's axis"
             fix = "move near onto the hole's axis" + (" or correct diameter" if sel.diameter is not None else "")
             raise UserError(f"{path}: {key} matches no hole: {why}; {listing}; {fix}")
         cand = np.flatnonzero(ok)
@@ -542,7 +542,7 @@ def select_holes(holes: Sequence[Hole], requirements: Requirements) -> dict[str,
             (ia, _, a), (ib, _, b) = walls[best], walls[int(cand[1])]
             raise UserError(
                 f"{path}: {key} is ambiguous: CH{ia} (Ø{float(a.diameter):.2f}) and CH{ib} (Ø{float(b.diameter):.2f}) "
-                f"are equally near {_fmt(point)}; add diameter = ... or move near; {listing}"
+                f"are equally near {format_point(point)}; add diameter = ... or move near; {listing}"
             )
         hid, k, _ = walls[best]
         if (hid, k) in by_wall:
