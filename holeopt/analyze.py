@@ -84,6 +84,8 @@ class Analysis:
 def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions(), check_oriented=None) -> Analysis:
     """Run the whole holeopt method on `mesh`. `check_oriented(oriented_mesh)`, when given, is called
     once the orientation is chosen and before the layers are planned (a slicer checks the bed there)."""
+    if options.policy not in POLICIES:
+        raise UserError(f"unknown orientation policy {options.policy!r}; use one of {', '.join(POLICIES)}")
     features = extract_feature_lines(mesh)
     search = find_holes(mesh)
     holes = search.holes
@@ -92,8 +94,6 @@ def analyze(mesh: Mesh, options: AnalyzeOptions = AnalyzeOptions(), check_orient
     holes = [replace(h, name=weights.names.get(h.id)) for h in holes]
     groups, omegas = weights.facet_groups(holes)
     coefficients = facet_coefficients(len(mesh.faces), groups, omegas, options.sigma1)
-    if options.policy not in POLICIES:
-        raise UserError(f"unknown orientation policy {options.policy!r}; use one of {', '.join(POLICIES)}")
     optimum = optimize_orientation(
         mesh.normals,
         mesh.areas,
