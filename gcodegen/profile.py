@@ -93,6 +93,11 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "first_layer_height": ("float", 0.2, LAYER_HEIGHT),
         "relative_e": ("bool", False, None),
         "use_g0_travel": ("bool", False, None),
+        "timestamp": ("bool", False, None),
+        "progress_m73": ("bool", True, None),
+        "object_labels": ("bool", True, None),
+        "thumbnails": ("str", "", None),
+        "firmware_retraction": ("bool", False, None),
         "start_gcode": ("str", _GENERIC_START, None),
         "end_gcode": ("str", _GENERIC_END, None),
     },
@@ -178,6 +183,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "first_layer_bed_temperature": ("float", 60.0, BED_TEMPERATURE),
         "density": ("float", 1.24, Range(0.0, 30.0, "g/cm³", open_low=True)),
         "cost": ("float", 0.0, Range(0.0, 1e6, "per kg")),
+        "pressure_advance": ("float", 0.0, Range(0.0, 2.0, "s (Klipper) / K (Marlin)")),
     },
 }
 
@@ -493,6 +499,9 @@ def _check_consistency(data: Mapping[str, Mapping[str, Any]], where: str) -> Non
                 f"{WIDTH_NOZZLE_RANGE[0]:g} × printer.nozzle_diameter and printer.{height_key} ({p[height_key]:g}), "
                 f"at most {WIDTH_NOZZLE_RANGE[1]:g} × the nozzle ({nozzle:g})"
             )
+    from gcodegen.thumbnails import parse_sizes
+
+    parse_sizes(p["thumbnails"], f"{where}: printer.thumbnails")
     fx, fy, fz, fe = data["limits"]["max_feedrate"]
     xy = math.hypot(fx, fy)
     checks = [(f"speeds.{k}", v, xy, "the diagonal of limits.max_feedrate X, Y") for k, v in data["speeds"].items() if k != "z"]
