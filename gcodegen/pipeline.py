@@ -18,6 +18,7 @@ from gcodegen.profile import Profile
 from gcodegen.regions import RegionParams, iter_layers
 from gcodegen.slicing import slice_mesh
 from gcodegen.supports import SupportPlan, add_interface_paths, support_regions
+from gcodegen.thumbnails import parse_sizes, thumbnail_pngs
 from gcodegen.writer import assemble, render_body
 from holeopt.errors import UserError
 from holeopt.fileio import atomic_write_text
@@ -186,11 +187,13 @@ def make_gcode(
     header_extra: dict | None = None,
     progress: bool | None = None,
     jobs: int | None = None,
+    object_name: str = "part",
 ) -> GcodeResult:
     """Slice `oriented` (resting on z = 0) on `table` and write G-code to `out_path` (None: keep in memory).
 
     `jobs`: worker processes for slicing and planning the layers (None: gcodegen.parallel.default_jobs()); the
-    G-code does not depend on it. Layers are rendered as the planner hands them out.
+    G-code does not depend on it. Layers are rendered as the planner hands them out. `object_name`
+    names the part in the object labels (cancel object); printer.thumbnails are rendered from `oriented`.
     """
     offset_xy = bed_placement(oriented, profile)
     mids = table.tops - table.heights / 2.0
@@ -207,10 +210,12 @@ def make_gcode(
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
-        body = render_body(_advancing(layers, bar), profile, offset_xy, comment_style)
+        body = render_body(_advancing(layers, bar), profile, offset_xy, comment_style, object_name=object_name)
         limits = machine_limits(profile)
         estimate = estimate_gcode(body.items, limits, flavor=str(profile.printer.flavor))
-        text = assemble(body, estimate.total_s, header_extra)
+        sizes = parse_sizes(str(profile.printer.thumbnails))
+        thumbs = thumbnail_pngs(oriented.vertices, oriented.faces[oriented.valid], sizes) if sizes else []
+        text = assemble(body, estimate.total_s, header_extra, estimate.per_layer, thumbs)
         if out_path is not None:
             atomic_write_text(out_path, text)
         bar.advance()

@@ -466,7 +466,7 @@ def test_callable_estimate_sees_the_body():
         return 125.0
 
     text = write_gcode(square_layers([0.2, 0.4]), profile(), OFFSET, estimated_time_s=estimate)
-    assert len(seen) == 1 and seen[0].text in text
+    assert len(seen) == 1 and seen[0].text in re.sub(r"^M73 .*\n", "", text, flags=re.M)  # the body, with M73 progress
     assert "; estimated printing time (normal mode) = 2m 5s" in text
 
 
