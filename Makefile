@@ -7,6 +7,7 @@ BIN := $(VENV)/bin
 # PIP_CONSTRAINT, not -c: pip passes it on to the isolated build of our editable install too
 PIP_INSTALL = PIP_CONSTRAINT=$(CURDIR)/constraints.txt $(BIN)/pip install --quiet
 
+OCTOPRINT_VENV := .venv-octoprint
 .PHONY: demo test venv bytecode bench lock test-latest clean
 
 $(BIN)/stl2gcode: pyproject.toml constraints.txt
@@ -27,10 +28,16 @@ demo: bytecode
 	@mkdir -p out
 	$(BIN)/stl2gcode examples/bracket.stl -o out/bracket.gcode --requirements examples/bracket_requirements.toml --summary out/bracket.json
 
-test: bytecode
+test: bytecode $(OCTOPRINT_VENV)/bin/octoprint
 	$(PIP_INSTALL) -e '.[test,report]'
 	bash scripts/system-deps.sh
 	$(BIN)/python -m pytest -q
+
+# OctoPrint (tests/test_hosts.py runs its `octoprint analysis gcode`) pins versions of its own that do not
+# fit ours: it gets a venv of its own, at a pinned version
+$(OCTOPRINT_VENV)/bin/octoprint:
+	$(PYTHON) -m venv $(OCTOPRINT_VENV)
+	PIP_CONSTRAINT= $(OCTOPRINT_VENV)/bin/pip install --quiet OctoPrint==1.11.8
 
 bench: bytecode
 	$(PIP_INSTALL) -e '.[test,bench]'

@@ -432,7 +432,7 @@ def progress_line(profile: Profile, elapsed_s: float, total_s: float) -> str | N
     form = flavor_forms(profile)["progress"]
     if not profile.printer.progress_m73 or form is None:
         return None
-    percent = 100 if total_s <= 0 else min(100, max(0, int(100.0 * elapsed_s / total_s)))
+    percent = 100 if total_s <= 0 else min(100, max(0, int(round(100.0 * elapsed_s / total_s, 6))))  # 99.999… is 100
     minutes = max(0, int((round(max(total_s - elapsed_s, 0.0)) + 30) // 60))
     return form.format(percent=percent, minutes=minutes)
 
@@ -822,6 +822,7 @@ def render_body(
     layer_z: list[float] = []
     layer_offsets, layer_times, slowed = [], [], []
     prints_part = False
+    top_z = 0.0  # the top of the highest layer that prints
     for li, lay in enumerate(layers):
         if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
             raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
@@ -829,6 +830,7 @@ def render_body(
         prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
         hull_points.append(_hull_corners([pp.pts for pp in row if pp.kind not in _NOT_THE_OBJECT]))
         if row:
+            top_z = float(lay.z_top)
             every = np.concatenate([pp.pts for pp in row])
             lo = np.minimum(lo, every.min(axis=0))
             hi = np.maximum(hi, every.max(axis=0))
@@ -900,7 +902,7 @@ def render_body(
         filament_g=grams,
         filament_cost=grams / 1000.0 * mat.cost,
         bounds_min=(float(lo[0]), float(lo[1]), layer_z[0]),
-        bounds_max=(float(hi[0]), float(hi[1]), z_max),
+        bounds_max=(float(hi[0]), float(hi[1]), top_z),
         end_offset=end_offset,
     )
 
@@ -1010,8 +1012,9 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     seconds = fixed + (float(np.sum(lengths / speeds)) if len(row) else 0.0)
 
     if prusa:
-        em.line(";BEFORE_LAYER_CHANGE")  # with the next line, the layer's Z as Moonraker reads an object's height
-        em.line(f";{fmt_num(z)}")
+        if row:  # with the next line, the Z of a layer that prints: Moonraker's object height is their highest
+            em.line(";BEFORE_LAYER_CHANGE")
+            em.line(f";{fmt_num(z)}")
         em.line(";LAYER_CHANGE")
         em.line(f";Z:{fmt_num(z)}")
         em.line(f";HEIGHT:{fmt_num(h)}")
@@ -1177,7 +1180,7 @@ def host_keys(body: GcodeBody, estimated_time_s: float | None = None) -> list[st
         out.append(f"; estimated printing time (normal mode) = {format_duration(estimated_time_s)}")
     m = prof.material
     out += [
-        f"; max_layer_z = {fmt_num(body.layer_z[-1], 3)}",
+        f"; max_layer_z = {fmt_num(body.bounds_max[2], 3)}",
         f"; filament_diameter = {fmt_num(prof.printer.filament_diameter)}",
         f"; nozzle_diameter = {fmt_num(prof.printer.nozzle_diameter)}",
         f"; layer_height = {fmt_num(typical)}",
