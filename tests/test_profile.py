@@ -152,7 +152,7 @@ def test_unknown_profile_name_lists_available():
         load_profile("prusa_mk4", "pla")
     assert "prusa_mk3s" in str(err.value) and "ender3" in str(err.value)
     with pytest.raises(UserError) as err:
-        load_profile("ender3", "abs")
+        load_profile("ender3", "nylon")
     assert "pla" in str(err.value) and "petg" in str(err.value)
     with pytest.raises(UserError, match="not found"):
         load_profile("/no/such/printer.toml", "pla")

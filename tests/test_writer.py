@@ -242,8 +242,9 @@ def test_first_layer_temperatures_then_normal():
 
 def test_klipper_macro_gets_the_temperatures():
     text = body_only(write_gcode(square_layers([0.25, 0.45]), profile("voron24_300", "pla"), OFFSET))
-    assert "PRINT_START EXTRUDER=215 BED=60" in text
-    assert text.count("M109") == 1 and text.count("M190") == 1
+    assert "PRINT_START BED=60 HOTEND=215 EXTRUDER=215" in text
+    # the macro heats (after homing): the writer adds no M104/M109/M140/M190 of its own
+    assert not re.search(r"^(M104|M109|M140|M190)\b", text.split(";LAYER_CHANGE")[0], re.M)
 
 
 @pytest.mark.parametrize("first_layers", [0, 1, 3])
