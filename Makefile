@@ -34,10 +34,11 @@ test: bytecode $(OCTOPRINT_VENV)/bin/octoprint
 	$(BIN)/python -m pytest -q
 
 # OctoPrint (tests/test_hosts.py runs its `octoprint analysis gcode`) pins versions of its own that do not
-# fit ours: it gets a venv of its own, at a pinned version
-$(OCTOPRINT_VENV)/bin/octoprint:
+# fit ours: it gets a venv of its own, every package pinned in constraints-octoprint.txt
+$(OCTOPRINT_VENV)/bin/octoprint: constraints-octoprint.txt
 	$(PYTHON) -m venv $(OCTOPRINT_VENV)
-	PIP_CONSTRAINT= $(OCTOPRINT_VENV)/bin/pip install --quiet OctoPrint==1.11.8
+	PIP_CONSTRAINT=$(CURDIR)/constraints-octoprint.txt $(OCTOPRINT_VENV)/bin/pip install --quiet OctoPrint
+	@touch $@
 
 bench: bytecode
 	$(PIP_INSTALL) -e '.[test,bench]'
