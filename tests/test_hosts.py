@@ -55,7 +55,7 @@ def prusa(tmp_path_factory):
 def voron(tmp_path_factory):
     os.environ["SOURCE_DATE_EPOCH"] = "1700000000"
     try:
-        return slice_fixture(tmp_path_factory.mktemp("voron"), "voron24_300", "abs", "--set", "printer.timestamp=true")
+        return slice_fixture(tmp_path_factory.mktemp("voron"), "voron24_300", "abs")  # its profile dates the header
     finally:
         del os.environ["SOURCE_DATE_EPOCH"]
 
