@@ -38,107 +38,28 @@ def build_slice_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: at most this many orientations (alternatives and their antipodes, optimum first) are sliced for the tie-break
-MAX_CANDIDATES = 6
-#: candidates whose estimated times are within this fraction of the fastest tie; the fewer support wins
-TIE_TOLERANCE = 0.005
-
-
-def orientation_candidates(orientation, limit: int = MAX_CANDIDATES) -> list[dict]:
-    """The symmetric optima worth comparing by supports: each alternative (the optimum first) and the
-    antipode of its build direction (u and −u have one WVE but different supports), at most `limit`.
-
-    Each: {theta_x, theta_y, rotation (3, 3), build_direction (3,), wve}.
-    """
-    import numpy as np
-
-    from holeopt.orientation import angles_for_direction, rotation_for_direction, rotation_matrix
-
-    out: list[dict] = []
-
-    def add(theta_x, theta_y, rotation, wve):
-        u = rotation.T @ np.array([0.0, 0.0, 1.0])
-        if len(out) < limit and all(float(c["build_direction"] @ u) < 1.0 - 1e-9 for c in out):
-            out.append({"theta_x": float(theta_x) + 0.0, "theta_y": float(theta_y) + 0.0, "rotation": rotation,
-                        "build_direction": u, "wve": float(wve)})
-
-    for alt in orientation.alternatives:
-        add(alt.theta_x, alt.theta_y, rotation_matrix(alt.theta_x, alt.theta_y), alt.wve)
-        if alt.antipode_angles is not None:
-            tx, ty = alt.antipode_angles
-            add(tx, ty, rotation_matrix(tx, ty), alt.wve)
-        else:
-            back = -np.asarray(alt.build_direction, dtype=float)
-            a = angles_for_direction(back)
-            add(a.theta_x, a.theta_y + (180.0 if a.flipped else 0.0), rotation_for_direction(back), alt.wve)
-    return out
-
-
-def _placement_candidate(p) -> dict:
-    """A holeopt.placement.Placement as a tie-break candidate ({theta_x, theta_y, rotation, build_direction, wve})."""
-    return {"theta_x": p.theta_x, "theta_y": p.theta_y, "rotation": p.rotation, "build_direction": p.build_direction,
-            "wve": p.wve}
-
-
-def _table_for(analysis, layers: str, layer_height: float | None, options):
-    from holeopt.layers import uniform_layers
-
-    if layers == "uniform":
-        return uniform_layers(float(analysis.oriented.bbox[1][2]), layer_height or options.d_min, options.first_layer)
-    return analysis.table
-
-
-def _header(analysis, layers: str) -> dict:
-    return {
-        "hole_aware": "yes" if layers == "hole-adaptive" else "no (uniform layers)",
-        "orientation": f"theta_x={analysis.orientation.theta_x + 0.0:.3f} theta_y={analysis.orientation.theta_y + 0.0:.3f}",
-        "holes": len(analysis.holes),
-    }
-
-
-def _choose(results: list) -> tuple[int, str]:
-    """Index of the fastest result (ties within TIE_TOLERANCE: the least support volume, then the
-    earlier candidate) and why it won."""
-    times = [r.estimated_time_s for r in results]
-    fastest = min(times)
-    tied = [k for k, t in enumerate(times) if t <= fastest * (1.0 + TIE_TOLERANCE)]
-    best = min(tied, key=lambda k: (results[k].support_volume_mm3, k))
-    others = [k for k in range(len(results)) if k != best]
-    if not others:
-        return best, "only one candidate"
-    if len(tied) == 1:
-        runner = min(others, key=lambda k: times[k])
-        return best, (f"fastest: {times[best]:.1f} s vs {times[runner]:.1f} s for the next "
-                      f"(support {results[best].support_volume_mm3:.1f} vs {results[runner].support_volume_mm3:.1f} mm³)")
-    runner = min((k for k in tied if k != best), key=lambda k: results[k].support_volume_mm3)
-    return best, (f"times within {TIE_TOLERANCE:.1%} of the fastest ({times[best]:.1f} s vs {times[runner]:.1f} s); "
-                  f"least support: {results[best].support_volume_mm3:.1f} vs {results[runner].support_volume_mm3:.1f} mm³")
-
-
-def _candidate_doc(c: dict, result, chosen: bool) -> dict:
+def candidate_json(c, chosen: bool) -> dict:
+    """One `orientation.candidates` entry of the --summary JSON from a gcodegen.tiebreak.Candidate."""
     from holeopt.analyze import _r
 
     return {
-        "theta_x": _r(c["theta_x"], 4),
-        "theta_y": _r(c["theta_y"], 4),
-        "build_direction": _r(c["build_direction"]),
-        "wve": _r(c["wve"]),
-        "support_volume_mm3": None if result is None else round(result.support_volume_mm3, 3),
-        "estimated_time_s": None if result is None else round(result.estimated_time_s, 3),
+        "theta_x": _r(c.theta_x, 4),
+        "theta_y": _r(c.theta_y, 4),
+        "build_direction": _r(c.build_direction),
+        "wve": _r(c.wve),
+        "support_volume_mm3": None if c.support_volume_mm3 is None else round(c.support_volume_mm3, 3),
+        "estimated_time_s": None if c.estimated_time_s is None else round(c.estimated_time_s, 3),
         "chosen": bool(chosen),
     }
 
 
 def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptive", layer_height: float | None = None,
                comment_style: str = "prusaslicer", progress: bool | None = None, jobs: int | None = None) -> dict:
-    """Analyse `stl_path`, slice it with `profile` and write G-code to `out_path`.
+    """Analyse `stl_path`, slice it with `profile` and write G-code to `out_path` (None: write nothing).
 
-    The orientation is analyze's: with --orient auto a printable placement (holeopt.placement); when
-    several placements are as good for the holes, each is sliced in memory and the one with the
-    least estimated build time is written (ties within TIE_TOLERANCE: the least support volume) —
-    the paper's gearbox tie-break (§5), with or without supports. With --orient holes-only and
-    supports on, the WVE optimum's symmetric optima (`orientation_candidates`: alternatives and
-    antipodes, at most MAX_CANDIDATES) are compared the same way.
+    The orientation is analyze's, settled by the build-time tie-break (`gcodegen.tiebreak.choose_by_build_time`,
+    the paper's §5): when several orientations are as good for the holes, each is sliced in memory and
+    the fastest is written.
 
     Returns the `--summary` document: the analyze JSON (of the chosen orientation) plus a `gcode`
     block; `orientation.candidates` and `orientation.choice_reason` say what was compared.
@@ -146,57 +67,29 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     from dataclasses import replace as dc_replace
 
     from gcodegen.pipeline import bed_placement, check_part_fits, make_gcode
-    from holeopt.analyze import analyze, reoriented, to_json
+    from gcodegen.tiebreak import choose_by_build_time, gcode_header, layer_table_for
+    from holeopt.analyze import analyze, to_json
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
     mesh = load_stl(stl_path)
     check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
-    support = str(profile.print.support)
-    if analysis.placement is not None:  # printable placements: equals are compared by real build time
-        every = [_placement_candidate(p) for p in analysis.placement.equals]
-    else:
-        every = orientation_candidates(analysis.orientation, limit=10**6) if options.orientation is None else []
-    candidates = every[:MAX_CANDIDATES]
-    if len(candidates) > 1 and (support != "none" or analysis.placement is not None):
-        runs = []
-        for k, c in enumerate(candidates):
-            an = analysis if k == 0 else reoriented(analysis, c["theta_x"], c["theta_y"], c["rotation"], c["wve"])
-            table = _table_for(an, layers, layer_height, options)
-            runs.append((an, make_gcode(an.oriented, table, profile, None, comment_style, _header(an, layers), progress,
-                                        jobs)))
-        best, reason = _choose([r for _, r in runs])
-        analysis, result = runs[best]
+    tie = choose_by_build_time(analysis, profile, layers=layers, layer_height=layer_height, comment_style=comment_style,
+                               progress=progress, jobs=jobs)
+    analysis = tie.analysis
+    if tie.compared:
+        result = tie.result
         if out_path is not None:
             atomic_write_text(out_path, result.text)
         result = dc_replace(result, path=str(out_path) if out_path else "")
-        cand_docs = [_candidate_doc(c, r, k == best) for k, (c, (_, r)) in enumerate(zip(candidates, runs))]
-        what = "placements as good for the holes" if analysis.placement is not None else "symmetric optima"
-        reason = f"{len(candidates)} {what} sliced with support '{support}'; chose the " + reason
-        if analysis.placement is not None:
-            reason = analysis.placement.reason + "; " + reason
-        if len(every) > MAX_CANDIDATES:
-            reason += f" (the first {MAX_CANDIDATES} of {len(every)} candidates, by WVE)"
     else:
-        table = _table_for(analysis, layers, layer_height, options)
-        result = make_gcode(analysis.oriented, table, profile, out_path, comment_style, _header(analysis, layers), progress,
-                            jobs)
-        o = analysis.orientation
-        first = {"theta_x": o.theta_x, "theta_y": o.theta_y, "build_direction": o.build_direction, "wve": o.wve}
-        cand_docs = [_candidate_doc(first, result, True)]
-        if options.orientation is not None:
-            reason = "orientation given on the command line (--orient); no tie-break"
-        elif analysis.placement is not None:
-            reason = analysis.placement.reason
-        elif support == "none":
-            reason = (f"support none: the WVE optimum is kept; the build-time tie-break between its "
-                      f"{len(every)} symmetric optima (alternatives and antipodes) runs only with supports on")
-        else:
-            reason = "the WVE optimum has no symmetric alternative"
+        result = make_gcode(analysis.oriented, layer_table_for(analysis, layers, layer_height), profile, out_path,
+                            comment_style, gcode_header(analysis, layers), progress, jobs)
+        tie = tie.measured(result)
     doc = to_json(analysis)
-    doc["orientation"]["candidates"] = cand_docs
-    doc["orientation"]["choice_reason"] = reason
+    doc["orientation"]["candidates"] = [candidate_json(c, k == tie.chosen) for k, c in enumerate(tie.candidates)]
+    doc["orientation"]["choice_reason"] = tie.reason
     if layers == "uniform":
         doc["layers"]["table_used"] = "uniform"
     doc["gcode"] = result.summary()

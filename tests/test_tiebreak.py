@@ -15,7 +15,8 @@ from gcodegen.profile import load_profile
 from holeopt.analyze import AnalyzeOptions
 from holeopt.mesh import save_stl
 from plugin.cli import main
-from plugin.slice_cli import TIE_TOLERANCE, _choose, orientation_candidates, slice_file
+from gcodegen.tiebreak import TIE_TOLERANCE, Candidate, orientation_candidates, pick_fastest
+from plugin.slice_cli import slice_file
 from tests.fixtures.parts import TO_X, TO_Z, box, cylinder, gearbox, subtract, to_triangles, union
 
 FAST = AnalyzeOptions(objective="seed", d_min=0.1, d_max=0.3, first_layer=0.2, policy="holes-only")
@@ -119,12 +120,12 @@ def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
 
 
 def test_choose_breaks_time_ties_by_support():
-    r = lambda t, v: SimpleNamespace(estimated_time_s=t, support_volume_mm3=v)  # noqa: E731
-    best, why = _choose([r(1000.0, 50.0), r(1000.0 * (1 + TIE_TOLERANCE / 2), 10.0)])
+    r = lambda t, v: Candidate(0.0, 0.0, np.eye(3), np.array([0.0, 0.0, 1.0]), 1.0, t, v, 10)  # noqa: E731
+    best, why = pick_fastest([r(1000.0, 50.0), r(1000.0 * (1 + TIE_TOLERANCE / 2), 10.0)])
     assert best == 1 and "least support" in why
-    best, why = _choose([r(1000.0, 50.0), r(1000.0 * (1 + 2 * TIE_TOLERANCE), 10.0)])
+    best, why = pick_fastest([r(1000.0, 50.0), r(1000.0 * (1 + 2 * TIE_TOLERANCE), 10.0)])
     assert best == 0 and "fastest" in why
-    best, _ = _choose([r(1000.0, 10.0), r(1000.0, 10.0)])
+    best, _ = pick_fastest([r(1000.0, 10.0), r(1000.0, 10.0)])
     assert best == 0  # full tie: the earlier candidate (the WVE order)
 
 
@@ -137,8 +138,8 @@ def test_candidates_add_antipodes_and_respect_the_limit():
     )
     cands = orientation_candidates(SimpleNamespace(alternatives=alts))
     assert len(cands) == 6
-    assert [(c["theta_x"], c["theta_y"]) for c in cands[:2]] == [(90.0, 0.0), (90.0, 180.0)]
+    assert [(c.theta_x, c.theta_y) for c in cands[:2]] == [(90.0, 0.0), (90.0, 180.0)]
     for c in cands:  # each rotation turns its build direction onto +z
-        assert np.allclose(c["rotation"] @ c["build_direction"], [0, 0, 1], atol=1e-9)
-    assert np.allclose(cands[3]["build_direction"], -cands[2]["build_direction"], atol=1e-9)
+        assert np.allclose(c.rotation @ c.build_direction, [0, 0, 1], atol=1e-9)
+    assert np.allclose(cands[3].build_direction, -cands[2].build_direction, atol=1e-9)
     assert len(orientation_candidates(SimpleNamespace(alternatives=alts), limit=100)) == 8

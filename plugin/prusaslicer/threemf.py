@@ -584,19 +584,24 @@ def build_project(vertices, faces, tops, heights, profile, name: str, d_min: flo
 
 
 def export_3mf(stl_path: str | os.PathLike, out_path: str | os.PathLike, profile, options) -> dict:
-    """Analyse the STL (holes, orientation, hole-aware layers) and write the PrusaSlicer project.
+    """Analyse the STL (holes, orientation settled by the build-time tie-break as `stl2gcode PART.stl`
+    does, hole-aware layers) and write the PrusaSlicer project.
 
-    Returns a summary: output path, layer count, first layer, limits, orientation, object height.
+    Returns a summary: output path, layer count, first layer, limits, orientation, object height, and
+    why that orientation (choice_reason).
     """
     from holeopt.analyze import analyze
     from holeopt.fileio import atomic_write_bytes
     from holeopt.mesh import load_stl
 
     from gcodegen.pipeline import bed_placement, check_part_fits
+    from gcodegen.tiebreak import choose_by_build_time
 
     mesh = load_stl(stl_path)
     check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
+    tie = choose_by_build_time(analysis, profile, progress=False)
+    analysis = tie.analysis  # the orientation `stl2gcode PART.stl` slices
     name = Path(os.fspath(stl_path)).stem
     project = build_project(
         analysis.oriented.vertices, analysis.oriented.faces, analysis.table.tops, analysis.table.heights,
@@ -614,6 +619,7 @@ def export_3mf(stl_path: str | os.PathLike, out_path: str | os.PathLike, profile
         "theta_x": float(o.theta_x),
         "theta_y": float(o.theta_y),
         "holes": len(analysis.holes),
+        "choice_reason": tie.reason,
     }
 
 
@@ -642,4 +648,5 @@ def run_export_3mf(args) -> int:
         f"{summary['min_layer_height']:g}–{summary['max_layer_height']:g} mm), {summary['holes']} holes, "
         f"θx = {summary['theta_x']:.2f}°, θy = {summary['theta_y']:.2f}°"
     )
+    print(f"  orientation choice: {summary['choice_reason']}")
     return 0

@@ -139,6 +139,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
     from holeopt.fileio import atomic_write_bytes, atomic_write_text
     from holeopt.mesh import load_stl
     from gcodegen.pipeline import bed_placement, check_part_fits
+    from gcodegen.tiebreak import choose_by_build_time
     from holeopt.progress import Progress
     from plugin.report import figures
     from plugin.report.html import render_html
@@ -150,6 +151,8 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
         mesh = load_stl(stl_path)
         check_part_fits(mesh, profile, options.orientation)
         analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
+        tie = choose_by_build_time(analysis, profile, comment_style=comment_style, progress=False)
+        analysis = tie.analysis  # the orientation `stl2gcode PART.stl` slices
         bar.advance()
         cases = make_cases(analysis, layer_height)
         for case in cases:
@@ -173,7 +176,7 @@ def build_report(stl_path, out_dir, profile, options, layer_height: float | None
         for make in makers:
             pngs.append(make())
             bar.advance()
-        doc = report_document(analysis, cases, important, stl_path, float(layer_height or options.d_min))
+        doc = report_document(analysis, cases, important, stl_path, float(layer_height or options.d_min), tie.reason)
         os.makedirs(out_dir, exist_ok=True)
         for (name, _, _), png in zip(FIGURES, pngs):
             atomic_write_bytes(os.path.join(out_dir, name), png)
@@ -314,8 +317,10 @@ def case_fidelity(case: Case, analysis) -> dict:
     }
 
 
-def report_document(analysis, cases: list[Case], important: int | None, stl_path, uniform_height: float) -> dict:
-    """The numbers of the report (report.json), rounded for stable output."""
+def report_document(analysis, cases: list[Case], important: int | None, stl_path, uniform_height: float,
+                    reason: str | None = None) -> dict:
+    """The numbers of the report (report.json), rounded for stable output; `reason`: why this orientation
+    (gcodegen.tiebreak.TieBreak.reason; default the placement's reason)."""
     mesh, o, opts, w = analysis.mesh, analysis.orientation, analysis.options, analysis.weights
     lo, hi = mesh.bbox
     holes = []
@@ -367,7 +372,8 @@ def report_document(analysis, cases: list[Case], important: int | None, stl_path
             "theta_x": _r(o.theta_x, 4), "theta_y": _r(o.theta_y, 4), "build_direction": [_r(v) for v in o.build_direction],
             "wve": _r(o.wve), "wve_original": _r(o.wve_original), "certified": bool(o.certified),
             "alternatives": [{"theta_x": _r(a.theta_x, 4), "theta_y": _r(a.theta_y, 4), "wve": _r(a.wve)} for a in o.alternatives],
-            "reason": analysis.placement.reason if analysis.placement is not None else "the hole error's optimum (--orient holes-only)",
+            "reason": reason if reason is not None else (
+                analysis.placement.reason if analysis.placement is not None else "the hole error's optimum (--orient holes-only)"),
         },
         "cases": out_cases,
         "figures": [name for name, _, _ in FIGURES],
