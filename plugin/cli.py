@@ -9,7 +9,11 @@
     stl2gcode report PART.stl [-o DIR]             HTML report: holes, WVE landscape, layers, cusps, virtual prints
     stl2gcode install-cura-plugin                  install the Cura 4.13 / 5.x plugin
 
-User errors print one line on stderr and exit 2; `--debug` shows tracebacks.
+    stl2gcode --version                            the version (also -V)
+
+User errors print one line on stderr and exit 2; `--debug` shows tracebacks. A mistyped option or
+subcommand gets the closest known one ("did you mean"); `--help` shows the layer heights the chosen
+printer profile gives (`stl2gcode --profile ender3 --help`).
 """
 
 from __future__ import annotations
@@ -20,16 +24,18 @@ import os
 import sys
 
 from holeopt.errors import UserError
-from plugin.options import add_analysis_options, add_orient_argument, analyze_options_from
+from plugin.options import (CommandParser, add_analysis_options, add_orient_argument, add_profile_arguments, did_you_mean,
+                            show_resolved_defaults)
 
 SUBCOMMANDS = ("analyze", "weights", "estimate", "twin", "export-3mf", "report", "install-cura-plugin")
 
 
 def build_parser(command: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"stl2gcode {command}".strip())
+    parser = CommandParser(prog=f"stl2gcode {command}".strip())
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     if command == "analyze":
         parser.add_argument("stl", metavar="PART.stl")
+        add_profile_arguments(parser)  # the layer limits and the bed are the printer's, as slicing uses them
         add_analysis_options(parser)
         add_orient_argument(parser)
         parser.add_argument("--json", metavar="OUT.json", help="write the analysis as JSON")
@@ -63,10 +69,10 @@ def run_analyze(args) -> int:
     from holeopt.fileio import atomic_write_text
     from holeopt.mesh import load_stl
 
-    from plugin.options import check_command_outputs
+    from plugin.options import analysis_options_for, check_command_outputs, load_profile_from
 
     check_command_outputs(args, {"--json": args.json})
-    options = analyze_options_from(args)
+    options = analysis_options_for(args, load_profile_from(args))
     mesh = load_stl(args.stl)
     result = analyze(mesh, options)
     print(format_report(result))
@@ -125,17 +131,28 @@ RUNNERS = {
 }
 
 
+def mistyped_command(word: str) -> str:
+    """'; did you mean SUBCOMMAND?' when `word` (the first argument) is no file and close to a subcommand, else ''."""
+    if word.startswith("-") or os.path.exists(word):
+        return ""
+    return did_you_mean(word, SUBCOMMANDS)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = argv[0] if argv and argv[0] in SUBCOMMANDS else ""
     if command:
         argv = argv[1:]
+    elif argv and mistyped_command(argv[0]):
+        print(f"stl2gcode: error: unknown command {argv[0]}{mistyped_command(argv[0])}", file=sys.stderr)
+        return 2
     if not command:
         from plugin.slice_cli import build_slice_parser, run_slice
 
         parser, runner = build_slice_parser(), run_slice
     else:
         parser, runner = build_parser(command), RUNNERS[command]
+    show_resolved_defaults(parser, argv)
     args = parser.parse_args(argv)
     try:
         code = runner(args)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 
@@ -10,9 +11,9 @@ from holeopt.errors import UserError
 
 
 def build_slice_parser() -> argparse.ArgumentParser:
-    from plugin.options import add_analysis_options, add_orient_argument, add_profile_arguments
+    from plugin.options import CommandParser, add_analysis_options, add_orient_argument, add_profile_arguments, layer_flag
 
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="stl2gcode",
         description="Hole-aware FDM slicer. Subcommands: analyze, weights, estimate, twin, export-3mf, report, "
         "install-cura-plugin (run 'stl2gcode SUBCOMMAND -h').",
@@ -23,11 +24,13 @@ def build_slice_parser() -> argparse.ArgumentParser:
     add_profile_arguments(parser)
     add_orient_argument(parser)
     parser.add_argument("--layers", choices=("hole-adaptive", "uniform"), default="hole-adaptive")
-    parser.add_argument("--layer-height", type=float, default=None,
-                        help="height of uniform layers, mm (default: the minimum layer height)")
+    layer_flag(parser, "--layer-height", "min_layer_height", "height of uniform layers, mm",
+               words="the minimum layer height: --min-layer, else the printer's printer.min_layer_height")
     parser.add_argument("--comments", choices=("prusaslicer", "cura"), default="prusaslicer",
                         help="feature comments for PrusaSlicer's or Cura's G-code viewer")
-    parser.add_argument("--summary", metavar="OUT.json", help="write the analysis and G-code summary as JSON")
+    parser.add_argument("--summary", metavar="OUT.json",
+                        help="write the analysis and G-code summary as JSON (- : to standard output, the messages then "
+                             "go to standard error)")
     parser.add_argument("--support", choices=("none", "buildplate", "everywhere"), default=None,
                         help="support material (sets print.support; default: the profile's, normally none). "
                              "With supports on, symmetric optimal orientations are compared by build time")
@@ -102,13 +105,16 @@ def run_slice(args) -> int:
     from holeopt.fileio import atomic_write_text
     from plugin.options import analysis_options_for
 
+    to_stdout = args.summary == "-"
+    if to_stdout and args.output == "-":
+        raise UserError("-o - with --summary -: both would go to standard output; write the G-code to a file")
     if not args.output.lower().endswith((".gcode", ".gco", ".g")):
         raise UserError(f"-o {args.output}: the output should be a .gcode file")
     if args.jobs is not None and args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: give at least 1 (1 = plan the layers in this process)")
     from plugin.options import check_command_outputs
 
-    check_command_outputs(args, {"-o": args.output, "--summary": args.summary})
+    check_command_outputs(args, {"-o": args.output, "--summary": None if to_stdout else args.summary})
     overrides = list(args.overrides) + ([f"print.support={args.support}"] if getattr(args, "support", None) else [])
     profile = load_profile(args.profile, args.material, overrides, args.prusaslicer_config)
     options = analysis_options_for(args, profile)
@@ -116,28 +122,32 @@ def run_slice(args) -> int:
                      jobs=args.jobs)
     for warning in doc["input"]["warnings"]:  # as analyze reports them
         print(f"stl2gcode: warning: {args.stl}: {warning}", file=sys.stderr)
+    # with --summary - the JSON alone goes to standard output, these messages to standard error
+    say = functools.partial(print, file=sys.stderr if to_stdout else sys.stdout)
     o, lay, g = doc["orientation"], doc["layers"], doc["gcode"]
     hours, rest = divmod(int(round(g["estimated_time_s"])), 3600)
-    print(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "
-          f"(WVE {o['wve']:.4f} mm³, was {o['wve_original']:.4f})", file=sys.stdout)
-    print(f"  layers: {g['layers']} {args.layers} (hole-adaptive {lay['adaptive_count']} vs {lay['uniform_count']} uniform at {lay['d_min']} mm)")
-    print(f"  estimated time {hours}h {rest // 60}m {rest % 60}s, filament {g['filament_mm'] / 1000:.2f} m "
-          f"({g['filament_cm3']:.2f} cm³, {g['filament_g']:.1f} g)")
+    say(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "
+        f"(WVE {o['wve']:.4f} mm³, was {o['wve_original']:.4f})")
+    say(f"  layers: {g['layers']} {args.layers} (hole-adaptive {lay['adaptive_count']} vs {lay['uniform_count']} uniform at {lay['d_min']} mm)")
+    say(f"  estimated time {hours}h {rest // 60}m {rest % 60}s, filament {g['filament_mm'] / 1000:.2f} m "
+        f"({g['filament_cm3']:.2f} cm³, {g['filament_g']:.1f} g)")
     cands = o.get("candidates", [])
     if len(cands) > 1:
-        print(f"  orientation candidates (support {g['support']['mode']}):")
+        say(f"  orientation candidates (support {g['support']['mode']}):")
         for c in cands:
             mark = "*" if c["chosen"] else " "
-            print(f"   {mark} θx = {c['theta_x']:7.2f}°, θy = {c['theta_y']:7.2f}°  WVE {c['wve']:.4f} mm³  "
-                  f"support {c['support_volume_mm3']:9.1f} mm³  time {c['estimated_time_s']:9.1f} s")
-    print(f"  orientation choice: {o.get('choice_reason', '')}")
+            say(f"   {mark} θx = {c['theta_x']:7.2f}°, θy = {c['theta_y']:7.2f}°  WVE {c['wve']:.4f} mm³  "
+                f"support {c['support_volume_mm3']:9.1f} mm³  time {c['estimated_time_s']:9.1f} s")
+    say(f"  orientation choice: {o.get('choice_reason', '')}")
     note = misaligned_summary([tuple(m) for m in lay["misaligned_flat_faces"]], lay["d_min"])
     if note:
-        print(f"  {note}")
+        say(f"  {note}")
     if g["support"]["mode"] != "none":
-        print(f"  support ({g['support']['mode']}): {g['support']['volume_mm3']:.1f} mm³ over {g['support']['layers']} layers")
-    print(f"  wrote {args.output}")
-    if args.summary:
+        say(f"  support ({g['support']['mode']}): {g['support']['volume_mm3']:.1f} mm³ over {g['support']['layers']} layers")
+    say(f"  wrote {args.output}")
+    if to_stdout:
+        sys.stdout.write(json.dumps(doc, indent=1) + "\n")
+    elif args.summary:
         atomic_write_text(args.summary, json.dumps(doc, indent=1) + "\n")
-        print(f"  wrote {args.summary}")
+        say(f"  wrote {args.summary}")
     return 0

@@ -244,9 +244,9 @@ def pipeline_slice_file():
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from plugin.options import add_analysis_options, add_orient_argument, add_profile_arguments
+    from plugin.options import CommandParser, add_analysis_options, add_orient_argument, add_profile_arguments
 
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog=PROG,
         description="PrusaSlicer post-processing script: replace PrusaSlicer's G-code by stl2gcode's hole-aware G-code "
         "of the same part, with PrusaSlicer's settings.",
@@ -256,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     add_profile_arguments(parser, default_printer=None, default_material=None)
     add_orient_argument(parser)
-    add_analysis_options(parser)
+    add_analysis_options(parser, layers_from="prusaslicer")
     return parser
 
 

@@ -79,15 +79,15 @@ class Case:
 
 def add_arguments(parser) -> None:
     """The options of `stl2gcode report` (the slicing options, less --layers / -o OUT.gcode)."""
-    from plugin.options import add_analysis_options, add_orient_argument, add_profile_arguments
+    from plugin.options import add_analysis_options, add_orient_argument, add_profile_arguments, layer_flag
 
     parser.add_argument("stl", metavar="PART.stl")
     parser.add_argument("-o", "--output", metavar="DIR", default=None,
                         help="folder for report.html, the figures and report.json (default: PART_report beside the STL)")
     add_profile_arguments(parser)
     add_orient_argument(parser)
-    parser.add_argument("--layer-height", type=float, default=None,
-                        help="height of the uniform runs' layers, mm (default: the minimum layer height)")
+    layer_flag(parser, "--layer-height", "min_layer_height", "height of the uniform runs' layers, mm",
+               words="the minimum layer height: --min-layer, else the printer's printer.min_layer_height")
     parser.add_argument("--comments", choices=("prusaslicer", "cura"), default="prusaslicer",
                         help="feature comments of the kept G-code (see --keep-gcode)")
     parser.add_argument("--keep-gcode", action="store_true", help="also write the three G-code files into DIR")
