@@ -143,3 +143,32 @@ def test_candidates_add_antipodes_and_respect_the_limit():
         assert np.allclose(c.rotation @ c.build_direction, [0, 0, 1], atol=1e-9)
     assert np.allclose(cands[3].build_direction, -cands[2].build_direction, atol=1e-9)
     assert len(orientation_candidates(SimpleNamespace(alternatives=alts), limit=100)) == 8
+
+
+def test_typed_result_on_the_gearbox(gearbox_stl):
+    """The library call itself: both symmetric optima sliced, (90°, 0°) chosen with its G-code, in user words."""
+    import dataclasses
+
+    from gcodegen.pipeline import bed_placement
+    from gcodegen.tiebreak import TieBreak, choose_by_build_time
+    from holeopt.analyze import analyze
+    from holeopt.mesh import load_stl
+
+    profile = load_profile("prusa_mk3s", "pla", ["print.support=everywhere"])
+    analysis = analyze(load_stl(gearbox_stl), FAST, check_oriented=lambda m: bed_placement(m, profile))
+    tie = choose_by_build_time(analysis, profile)
+    assert isinstance(tie, TieBreak) and tie.compared and len(tie.candidates) == 2 and tie.total == 2
+    win, other = tie.winner, tie.candidates[1 - tie.chosen]
+    assert (win.theta_x, win.theta_y) == (90.0, 0.0) and (other.theta_x, other.theta_y) == (90.0, 180.0)
+    assert win.estimated_time_s < other.estimated_time_s and win.support_volume_mm3 < other.support_volume_mm3
+    assert win.layers == tie.result.layers > 0
+    assert tie.result.estimated_time_s == win.estimated_time_s and tie.result.path == ""  # nothing written
+    assert (tie.analysis.orientation.theta_x, tie.analysis.orientation.theta_y) == (90.0, 0.0)
+    assert tie.reason.startswith("2 symmetric optima sliced with support 'everywhere'; chose the fastest")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tie.chosen = 1
+    # supports off: the symmetric optima are not sliced; the caller slices and fills in the numbers
+    plain = load_profile("prusa_mk3s", "pla")
+    kept = choose_by_build_time(analysis, plain)
+    assert not kept.compared and kept.result is None and len(kept.candidates) == 1 and kept.total == 2
+    assert kept.winner.estimated_time_s is None and "runs only with supports on" in kept.reason
