@@ -15,7 +15,8 @@ from gcodegen.profile import load_profile
 from holeopt.analyze import AnalyzeOptions
 from holeopt.mesh import save_stl
 from plugin.cli import main
-from plugin.slice_cli import TIE_TOLERANCE, _choose, orientation_candidates, slice_file
+from gcodegen.tiebreak import TIE_TOLERANCE, Candidate, orientation_candidates, pick_fastest
+from plugin.slice_cli import slice_file
 from tests.fixtures.parts import TO_X, TO_Z, box, cylinder, gearbox, subtract, to_triangles, union
 
 FAST = AnalyzeOptions(objective="seed", d_min=0.1, d_max=0.3, first_layer=0.2, policy="holes-only")
@@ -119,12 +120,12 @@ def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
 
 
 def test_choose_breaks_time_ties_by_support():
-    r = lambda t, v: SimpleNamespace(estimated_time_s=t, support_volume_mm3=v)  # noqa: E731
-    best, why = _choose([r(1000.0, 50.0), r(1000.0 * (1 + TIE_TOLERANCE / 2), 10.0)])
+    r = lambda t, v: Candidate(0.0, 0.0, np.eye(3), np.array([0.0, 0.0, 1.0]), 1.0, t, v, 10)  # noqa: E731
+    best, why = pick_fastest([r(1000.0, 50.0), r(1000.0 * (1 + TIE_TOLERANCE / 2), 10.0)])
     assert best == 1 and "least support" in why
-    best, why = _choose([r(1000.0, 50.0), r(1000.0 * (1 + 2 * TIE_TOLERANCE), 10.0)])
+    best, why = pick_fastest([r(1000.0, 50.0), r(1000.0 * (1 + 2 * TIE_TOLERANCE), 10.0)])
     assert best == 0 and "fastest" in why
-    best, _ = _choose([r(1000.0, 10.0), r(1000.0, 10.0)])
+    best, _ = pick_fastest([r(1000.0, 10.0), r(1000.0, 10.0)])
     assert best == 0  # full tie: the earlier candidate (the WVE order)
 
 
@@ -137,8 +138,37 @@ def test_candidates_add_antipodes_and_respect_the_limit():
     )
     cands = orientation_candidates(SimpleNamespace(alternatives=alts))
     assert len(cands) == 6
-    assert [(c["theta_x"], c["theta_y"]) for c in cands[:2]] == [(90.0, 0.0), (90.0, 180.0)]
+    assert [(c.theta_x, c.theta_y) for c in cands[:2]] == [(90.0, 0.0), (90.0, 180.0)]
     for c in cands:  # each rotation turns its build direction onto +z
-        assert np.allclose(c["rotation"] @ c["build_direction"], [0, 0, 1], atol=1e-9)
-    assert np.allclose(cands[3]["build_direction"], -cands[2]["build_direction"], atol=1e-9)
+        assert np.allclose(c.rotation @ c.build_direction, [0, 0, 1], atol=1e-9)
+    assert np.allclose(cands[3].build_direction, -cands[2].build_direction, atol=1e-9)
     assert len(orientation_candidates(SimpleNamespace(alternatives=alts), limit=100)) == 8
+
+
+def test_typed_result_on_the_gearbox(gearbox_stl):
+    """The library call itself: both symmetric optima sliced, (90°, 0°) chosen with its G-code, in user words."""
+    import dataclasses
+
+    from gcodegen.pipeline import bed_placement
+    from gcodegen.tiebreak import TieBreak, choose_by_build_time
+    from holeopt.analyze import analyze
+    from holeopt.mesh import load_stl
+
+    profile = load_profile("prusa_mk3s", "pla", ["print.support=everywhere"])
+    analysis = analyze(load_stl(gearbox_stl), FAST, check_oriented=lambda m: bed_placement(m, profile))
+    tie = choose_by_build_time(analysis, profile)
+    assert isinstance(tie, TieBreak) and tie.compared and len(tie.candidates) == 2 and tie.total == 2
+    win, other = tie.winner, tie.candidates[1 - tie.chosen]
+    assert (win.theta_x, win.theta_y) == (90.0, 0.0) and (other.theta_x, other.theta_y) == (90.0, 180.0)
+    assert win.estimated_time_s < other.estimated_time_s and win.support_volume_mm3 < other.support_volume_mm3
+    assert win.layers == tie.result.layers > 0
+    assert tie.result.estimated_time_s == win.estimated_time_s and tie.result.path == ""  # nothing written
+    assert (tie.analysis.orientation.theta_x, tie.analysis.orientation.theta_y) == (90.0, 0.0)
+    assert tie.reason.startswith("2 symmetric optima sliced with support 'everywhere'; chose the fastest")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tie.chosen = 1
+    # supports off: the symmetric optima are not sliced; the caller slices and fills in the numbers
+    plain = load_profile("prusa_mk3s", "pla")
+    kept = choose_by_build_time(analysis, plain)
+    assert not kept.compared and kept.result is None and len(kept.candidates) == 1 and kept.total == 2
+    assert kept.winner.estimated_time_s is None and "runs only with supports on" in kept.reason
