@@ -187,12 +187,12 @@ def _kept_reason(analysis: Analysis, support: str, total: int) -> str:
 def choose_by_build_time(analysis: Analysis, profile: Profile, candidates: list[Candidate] | None = None, *,
                          layers: str = "hole-adaptive", layer_height: float | None = None,
                          comment_style: str = "prusaslicer", progress: bool | None = None,
-                         jobs: int | None = None) -> TieBreak:
+                         jobs: int | None = None, object_name: str = "part") -> TieBreak:
     """Slice each candidate orientation of `analysis` with `profile` and keep the one of least estimated
     build time (see the module docstring for the candidates and the rule).
 
     candidates: default `tiebreak_candidates(analysis)`; layers / layer_height: the layer table of each run
-    (`layer_table_for`); comment_style, progress, jobs: as `make_gcode`. Nothing is written. With fewer
+    (`layer_table_for`); comment_style, progress, jobs, object_name: as `make_gcode`. Nothing is written. With fewer
     than two candidates, or symmetric optima and supports off, nothing is sliced: the TieBreak holds the
     analysis' own orientation, `result` None.
     """
@@ -210,14 +210,16 @@ def choose_by_build_time(analysis: Analysis, profile: Profile, candidates: list[
     for k, c in enumerate(sliced):
         an = analysis if k == 0 else reoriented(analysis, c.theta_x, c.theta_y, c.rotation, c.wve)
         result = make_gcode(an.oriented, layer_table_for(an, layers, layer_height), profile, None, comment_style,
-                            gcode_header(an, layers), progress, jobs)
+                            gcode_header(an, layers), progress, jobs, object_name)
         runs.append((an, result))
     measured = [c.measured(r) for c, (_, r) in zip(sliced, runs)]
     best, why = pick_fastest(measured)
     what = "placements as good for the holes" if analysis.placement is not None else "symmetric optima"
     reason = f"{len(sliced)} {what} sliced with support '{support}'; chose the " + why
-    if analysis.placement is not None:
+    if analysis.placement is not None and best == 0:
         reason = analysis.placement.reason + "; " + reason
+    elif analysis.placement is not None:  # the placement's own reason speaks of the first of the equals
+        reason = f"{analysis.placement.equals[best].label}, as good for the holes and faster; " + reason
     if len(every) > MAX_CANDIDATES:
         reason += f" (the first {MAX_CANDIDATES} of {len(every)} candidates, by WVE)"
     return TieBreak(tuple(measured), best, reason, runs[best][0], runs[best][1], len(every))

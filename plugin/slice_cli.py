@@ -6,6 +6,7 @@ import argparse
 import functools
 import json
 import sys
+from pathlib import Path
 
 from holeopt.errors import UserError
 
@@ -79,7 +80,7 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
     check_part_fits(mesh, profile, options.orientation)
     analysis = analyze(mesh, options, check_oriented=lambda oriented: bed_placement(oriented, profile))
     tie = choose_by_build_time(analysis, profile, layers=layers, layer_height=layer_height, comment_style=comment_style,
-                               progress=progress, jobs=jobs)
+                               progress=progress, jobs=jobs, object_name=Path(stl_path).stem)
     analysis = tie.analysis
     if tie.compared:
         result = tie.result
@@ -88,7 +89,7 @@ def slice_file(stl_path, out_path, profile, options, layers: str = "hole-adaptiv
         result = dc_replace(result, path=str(out_path) if out_path else "")
     else:
         result = make_gcode(analysis.oriented, layer_table_for(analysis, layers, layer_height), profile, out_path,
-                            comment_style, gcode_header(analysis, layers), progress, jobs)
+                            comment_style, gcode_header(analysis, layers), progress, jobs, Path(stl_path).stem)
         tie = tie.measured(result)
     doc = to_json(analysis)
     doc["orientation"]["candidates"] = [candidate_json(c, k == tie.chosen) for k, c in enumerate(tie.candidates)]

@@ -111,7 +111,9 @@ def test_printable_equals_are_sliced_and_the_fastest_is_written(tmp_path):
     assert len(o["candidates"]) >= 2 and sum(c["chosen"] for c in o["candidates"]) == 1
     chosen = next(c for c in o["candidates"] if c["chosen"])
     assert chosen["estimated_time_s"] == min(c["estimated_time_s"] for c in o["candidates"])
-    assert "turned" in o["choice_reason"] and "sliced with support 'none'" in o["choice_reason"]
+    # the reason names the side the written G-code stands on (the chosen one, not the first of the equals)
+    side = "−X" if chosen["build_direction"][0] > 0.5 else "+X"  # u = the part direction that points up
+    assert f"{side} side down" in o["choice_reason"] and "sliced with support 'none'" in o["choice_reason"]
     twins = subtract(box((0, 0, 0), (20, 20, 20)), [cylinder((-1, 10, 10), TO_X, 4.0, 22, 64)])
     save_stl(stl, to_triangles(twins))
     doc = slice_file(str(stl), str(tmp_path / "t.gcode"), load_profile("prusa_mk3s", "pla"),
