@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcodegen.estimate import MachineLimits, estimate_gcode
+from gcodegen.estimate import estimate_gcode
+from gcodegen.gcode.limits import limits_from_profile
 from gcodegen.parallel import resolve_jobs
 from gcodegen.profile import Profile
 from gcodegen.regions import RegionParams, iter_layers
@@ -113,14 +114,6 @@ def plan_supports(outlines: list, table: LayerTable, profile: Profile) -> Suppor
     )
 
 
-def machine_limits(profile: Profile) -> MachineLimits:
-    """The estimator's limits from the profile's [limits] (keys it does not plan with, like emit_limits, left out)."""
-    from dataclasses import fields
-
-    known = {f.name for f in fields(MachineLimits)}
-    return MachineLimits.from_mapping({k: v for k, v in dict(profile.limits).items() if k in known})
-
-
 def check_part_fits(mesh: Mesh, profile: Profile, orientation: tuple[float, float] | None = None) -> None:
     """UserError, before any analysis, for a part that cannot print on the profile's printer whatever
     its orientation: larger than the build volume's diagonal, or smaller than the nozzle. With a given
@@ -208,8 +201,8 @@ def make_gcode(
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
         body = render_body(_advancing(layers, bar), profile, offset_xy, comment_style)
-        limits = machine_limits(profile)
-        estimate = estimate_gcode(body.items, limits, flavor=str(profile.printer.flavor))
+        limits, flavor = limits_from_profile(profile)
+        estimate = estimate_gcode(body.items, limits, flavor=flavor)
         text = assemble(body, estimate.total_s, header_extra)
         if out_path is not None:
             atomic_write_text(out_path, text)

@@ -23,12 +23,13 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
+from gcodegen.gcode import flavors
 from holeopt.errors import UserError
 from holeopt.placement import PlacementParams
 
 _PLACEMENT = PlacementParams()  # the [orient] defaults are holeopt.placement's
 
-FLAVORS = ("marlin2", "marlin", "klipper", "reprapfirmware")
+FLAVORS = flavors.NAMES  # the printer.flavor choices: one row each in gcodegen.gcode.flavors
 
 # ---------------------------------------------------------------------------------------------
 # schema: section -> key -> (type, default, constraint)
@@ -668,16 +669,6 @@ def load_profile(
 # PrusaSlicer .ini import
 # ---------------------------------------------------------------------------------------------
 
-_FLAVOR_MAP = {
-    "marlin2": "marlin2",
-    "marlinfirmware": "marlin2",
-    "marlin": "marlin",
-    "marlinlegacy": "marlin",
-    "klipper": "klipper",
-    "reprapfirmware": "reprapfirmware",
-}
-
-
 def _unescape_cstyle(s: str) -> str:
     """PrusaSlicer's unescape_string_cstyle: \\n, \\r, \\t, and a backslash before any other character."""
     out = []
@@ -799,13 +790,14 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
             put(P, "name", _ini_string(ini[k]))
             break
     if has("gcode_flavor"):
-        flavor = ini["gcode_flavor"].strip().lower()
-        if flavor not in _FLAVOR_MAP:
+        gcode_flavor = ini["gcode_flavor"].strip().lower()
+        found = flavors.from_prusaslicer(gcode_flavor)
+        if found is None:
             raise UserError(
-                f"{where}: gcode_flavor = {flavor} is not supported; supported: {', '.join(sorted(_FLAVOR_MAP))} "
+                f"{where}: gcode_flavor = {gcode_flavor} is not supported; supported: {', '.join(flavors.prusaslicer_names())} "
                 f"(override with --set printer.flavor=marlin2)"
             )
-        put(P, "flavor", _FLAVOR_MAP[flavor])
+        put(P, "flavor", found.name)
     if has("bed_shape"):
         try:
             pts = [tuple(float(c) for c in p.strip().split("x")) for p in ini["bed_shape"].split(",") if p.strip()]

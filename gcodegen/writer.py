@@ -25,7 +25,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
+from gcodegen.estimate import format_duration
+from gcodegen.gcode.flavors import Flavor, flavor
+from gcodegen.gcode.reader import GcodeItems, MoveBlock
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
 from holeopt.errors import UserError
@@ -71,8 +73,6 @@ SPEED_KEYS = {
     "top_solid_infill": "top_solid_infill",
     "bridge_infill": "bridge",
 }
-#: printer.flavor -> Cura ;FLAVOR: value
-CURA_FLAVORS = {"marlin2": "Marlin", "marlin": "Marlin", "klipper": "Marlin", "reprapfirmware": "RepRap (RepRap)"}
 
 GENERATOR = "stl2gcode"
 #: path kinds that print no part of the part (a G-code of only these is refused)
@@ -286,70 +286,80 @@ def check_template_temperatures(gcode: str, profile: Profile, where: str) -> Non
 
 
 def limits_gcode(profile: Profile) -> list[str]:
-    """The machine-limit commands for the printer's flavour ([] when limits.emit_limits is false).
+    """The machine-limit commands for the printer's flavour ([] when limits.emit_limits is false),
+    in the flavour's `limits_commands` form (gcodegen.gcode.flavors):
 
-    marlin2: M201, M203 (mm/s), M204 P R T, M205 X Y Z E, M205 S T, M205 J (when junction_deviation > 0)
-    marlin:  the same without M205 J
+    marlin: M201, M203 (mm/s), M204 P R T, M205 X Y Z E, M205 S T, M205 J (when the flavour takes
+        it and junction_deviation > 0)
     klipper: SET_VELOCITY_LIMIT VELOCITY ACCEL SQUARE_CORNER_VELOCITY
     reprapfirmware: M201, M203 (mm/min, I = minimum feedrate), M204 P T, M566 (mm/min)
     """
-    lim = profile.limits
-    if not lim.emit_limits:
+    if not profile.limits.emit_limits:
         return []
-    flavor = profile.printer.flavor
+    flav = flavor(profile.printer.flavor)
+    return _LIMIT_WRITERS[flav.limits_commands](profile.limits, flav)
+
+
+def _i(v: float) -> int:
+    return int(v + 0.5)
+
+
+def _klipper_limits(lim, flav: Flavor) -> list[str]:
+    fx, fy = lim.max_feedrate[:2]
+    return [
+        f"SET_VELOCITY_LIMIT VELOCITY={fmt_num(min(fx, fy), 2)} ACCEL={fmt_num(lim.print_acceleration, 2)} "
+        f"SQUARE_CORNER_VELOCITY={fmt_num(lim.square_corner_velocity, 2)} "
+        "; sets velocity (mm/sec), acceleration (mm/sec^2) and square corner velocity (mm/sec)"
+    ]
+
+
+def _reprapfirmware_limits(lim, flav: Flavor) -> list[str]:
     fx, fy, fz, fe = lim.max_feedrate
     ax, ay, az, ae = lim.max_acceleration
     jx, jy, jz, je = lim.jerk
+    minimum = f" I{_i(lim.minimum_feedrate * 60)}" if lim.minimum_feedrate > 0 else ""
+    return [
+        f"M201 X{_i(ax)} Y{_i(ay)} Z{_i(az)} E{_i(ae)} ; sets maximum accelerations, mm/sec^2",
+        f"M203 X{_i(fx * 60)} Y{_i(fy * 60)} Z{_i(fz * 60)} E{_i(fe * 60)}{minimum} ; sets maximum feedrates, mm/min",
+        f"M204 P{_i(lim.print_acceleration)} T{_i(lim.travel_acceleration)} ; sets print and travel acceleration, mm/sec^2",
+        f"M566 X{jx * 60:.2f} Y{jy * 60:.2f} Z{jz * 60:.2f} E{je * 60:.2f} ; sets the jerk limits, mm/min",
+    ]
 
-    def i(v: float) -> int:
-        return int(v + 0.5)
 
-    if flavor == "klipper":
-        return [
-            f"SET_VELOCITY_LIMIT VELOCITY={fmt_num(min(fx, fy), 2)} ACCEL={fmt_num(lim.print_acceleration, 2)} "
-            f"SQUARE_CORNER_VELOCITY={fmt_num(lim.square_corner_velocity, 2)} "
-            "; sets velocity (mm/sec), acceleration (mm/sec^2) and square corner velocity (mm/sec)"
-        ]
-    out = [f"M201 X{i(ax)} Y{i(ay)} Z{i(az)} E{i(ae)} ; sets maximum accelerations, mm/sec^2"]
-    if flavor == "reprapfirmware":
-        minimum = f" I{i(lim.minimum_feedrate * 60)}" if lim.minimum_feedrate > 0 else ""
-        out += [
-            f"M203 X{i(fx * 60)} Y{i(fy * 60)} Z{i(fz * 60)} E{i(fe * 60)}{minimum} ; sets maximum feedrates, mm/min",
-            f"M204 P{i(lim.print_acceleration)} T{i(lim.travel_acceleration)} ; sets print and travel acceleration, mm/sec^2",
-            f"M566 X{jx * 60:.2f} Y{jy * 60:.2f} Z{jz * 60:.2f} E{je * 60:.2f} ; sets the jerk limits, mm/min",
-        ]
-        return out
-    out += [
-        f"M203 X{i(fx)} Y{i(fy)} Z{i(fz)} E{i(fe)} ; sets maximum feedrates, mm/sec",
-        f"M204 P{i(lim.print_acceleration)} R{i(lim.retract_acceleration)} T{i(lim.travel_acceleration)} "
+def _marlin_limits(lim, flav: Flavor) -> list[str]:
+    fx, fy, fz, fe = lim.max_feedrate
+    ax, ay, az, ae = lim.max_acceleration
+    jx, jy, jz, je = lim.jerk
+    out = [
+        f"M201 X{_i(ax)} Y{_i(ay)} Z{_i(az)} E{_i(ae)} ; sets maximum accelerations, mm/sec^2",
+        f"M203 X{_i(fx)} Y{_i(fy)} Z{_i(fz)} E{_i(fe)} ; sets maximum feedrates, mm/sec",
+        f"M204 P{_i(lim.print_acceleration)} R{_i(lim.retract_acceleration)} T{_i(lim.travel_acceleration)} "
         "; sets acceleration (P, T) and retract acceleration (R), mm/sec^2",
         f"M205 X{jx:.2f} Y{jy:.2f} Z{jz:.2f} E{je:.2f} ; sets the jerk limits, mm/sec",
-        f"M205 S{i(lim.minimum_feedrate)} T{i(lim.minimum_travel_feedrate)} "
+        f"M205 S{_i(lim.minimum_feedrate)} T{_i(lim.minimum_travel_feedrate)} "
         "; sets the minimum extruding and travel feed rate, mm/sec",
     ]
-    if flavor == "marlin2" and lim.junction_deviation > 0:
+    if flav.junction_deviation and lim.junction_deviation > 0:
         out.append(f"M205 J{lim.junction_deviation:.3f} ; sets the junction deviation, mm")
     return out
 
 
+#: Flavor.limits_commands -> the writer of those commands
+_LIMIT_WRITERS = {"marlin": _marlin_limits, "klipper": _klipper_limits, "reprapfirmware": _reprapfirmware_limits}
+
+
 def hotend_temperature_gcode(profile: Profile, temperature: float, wait: bool) -> list[str]:
-    """Set (and optionally wait for) the hotend temperature: M104/M109, or G10 P0 S + M116 P0 on RepRapFirmware."""
+    """Set (and optionally wait for) the hotend temperature, in the flavour's commands (M104 / M109;
+    G10 P0 S + M116 P0 on RepRapFirmware)."""
+    flav = flavor(profile.printer.flavor)
     t = fmt_num(temperature, 1)
-    if profile.printer.flavor == "reprapfirmware":
-        out = [f"G10 P0 S{t} ; set temperature"]
-        if wait:
-            out.append("M116 P0 ; wait for temperature to be reached")
-        return out
-    if wait:
-        return [f"M109 S{t} ; set temperature and wait for it to be reached"]
-    return [f"M104 S{t} ; set temperature"]
+    return [line.format(t=t) for line in (flav.hotend_wait if wait else (flav.hotend_set,))]
 
 
 def bed_temperature_gcode(profile: Profile, temperature: float, wait: bool) -> list[str]:
+    flav = flavor(profile.printer.flavor)
     t = fmt_num(temperature, 1)
-    if wait:
-        return [f"M190 S{t} ; set bed temperature and wait for it to be reached"]
-    return [f"M140 S{t} ; set bed temperature"]
+    return [line.format(t=t) for line in (flav.bed_wait if wait else (flav.bed_set,))]
 
 
 def fan_gcode(percent: float) -> str:
@@ -781,8 +791,9 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
     for line in limits_gcode(profile):
         em.line(line)
     em.line("M107 ; disable fan")
-    if p.flavor == "reprapfirmware":
-        em.line("T0 ; select tool 0")
+    select_tool = flavor(p.flavor).select_tool
+    if select_tool:
+        em.line(select_tool)
     heats_hotend, heats_bed = start_gcode_heats(p.start_gcode, start)
     if not heats_bed and mat.first_layer_bed_temperature > 0:
         for line in bed_temperature_gcode(profile, mat.first_layer_bed_temperature, wait=False):
@@ -901,7 +912,7 @@ def header_lines(body: GcodeBody, estimated_time_s: float | None = None, header_
     version = generator_version()
     extra = dict(header_extra or {})
     if body.comment_style == "cura":
-        out = [f";FLAVOR:{CURA_FLAVORS[prof.printer.flavor]}"]
+        out = [f";FLAVOR:{flavor(prof.printer.flavor).cura}"]
         if estimated_time_s is not None:
             out.append(f";TIME:{int(round(estimated_time_s))}")
         out += [

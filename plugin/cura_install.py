@@ -7,7 +7,8 @@ Installing copies plugin/cura/StlToGcodeHoles/ to <cura-dir>/plugins/StlToGcodeH
 defaults to ~/.local/share/cura/<version>, or $XDG_DATA_HOME/cura/<version>), copies the
 post-processing script HoleAwareLayers.py to <cura-dir>/scripts/, and records the absolute path of the
 running stl2gcode executable in StlToGcodeHoles/stl2gcode_config.json, so the plugin finds the
-command even when Cura's PATH does not contain it. The plugin itself never imports stl2gcode.
+command even when Cura's PATH does not contain it. The plugin itself never imports stl2gcode; it
+carries a copy of the flavour table gcodegen/gcode/flavors.py (standard library only) as flavors.py.
 """
 
 from __future__ import annotations
@@ -40,11 +41,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="build a .curapackage (Cura Marketplace format) instead of installing")
 
 
-def plugin_files() -> list[Path]:
-    """The files of the plugin folder (sources, plugin.json), sorted; no caches or local config."""
+#: files from outside the plugin folder that the plugin needs, (source, name in the plugin folder):
+#: the flavour table (settings.py maps Cura's machine_gcode_flavor through it; it imports nothing of ours)
+SHARED_FILES = ((Path(__file__).resolve().parents[1] / "gcodegen" / "gcode" / "flavors.py", "flavors.py"),)
+
+
+def plugin_files() -> list[tuple[Path, str]]:
+    """(file, its path in the installed plugin folder) of the plugin: the plugin folder's sources and
+    plugin.json (no caches or local config) and SHARED_FILES, sorted by that path."""
     if not (SOURCE / "plugin.json").is_file():
         raise UserError(f"the Cura plugin sources are missing at {SOURCE}; reinstall stl2gcode")
-    return sorted(p for p in SOURCE.rglob("*") if p.is_file() and not any(s in p.as_posix() for s in _SKIP))
+    own = [(p, p.relative_to(SOURCE).as_posix()) for p in SOURCE.rglob("*")
+           if p.is_file() and not any(s in p.as_posix() for s in _SKIP)]
+    return sorted(own + list(SHARED_FILES), key=lambda f: f[1])
 
 
 def current_command() -> str:
@@ -78,8 +87,8 @@ def install(cura_dir: Path, command: str) -> Path:
     if staging.exists():
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
-    for f in files:
-        dst = staging / f.relative_to(SOURCE)
+    for f, name in files:
+        dst = staging / name
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(f, dst)
     (staging / CONFIG_NAME).write_text(_config_text(command), encoding="utf-8")
@@ -118,8 +127,8 @@ def build_package(out: Path, command: str = "") -> Path:
             z.writestr(info, data)
 
         add("package.json", (json.dumps(package, indent=1) + "\n").encode())
-        for f in plugin_files():
-            add(f"files/plugins/{PLUGIN_ID}/{f.relative_to(SOURCE).as_posix()}", f.read_bytes())
+        for f, name in plugin_files():
+            add(f"files/plugins/{PLUGIN_ID}/{name}", f.read_bytes())
         if command:
             add(f"files/plugins/{PLUGIN_ID}/{CONFIG_NAME}", _config_text(command).encode())
     tmp = out.with_name(out.name + ".tmp")

@@ -65,9 +65,6 @@ ZIP_DATE_TIME = (1980, 1, 1, 0, 0, 0)
 #: heights closer than this are one run of the profile, mm
 _SAME_HEIGHT = 1e-9
 
-#: our printer.flavor -> PrusaSlicer 2.5 gcode_flavor (2.5 has no Klipper flavour; Klipper takes Marlin 2 G-code)
-GCODE_FLAVORS = {"marlin2": "marlin2", "marlin": "marlin", "klipper": "marlin2", "reprapfirmware": "reprapfirmware"}
-
 #: printer profile used when --profile is not given (the printer PrusaSlicer users most likely have)
 
 
@@ -275,6 +272,8 @@ def prusaslicer_config(profile, first_layer_height: float, layer_height: float, 
     limits (they must bracket every height of the table). Keys PrusaSlicer does not get from here keep
     its defaults.
     """
+    from gcodegen.gcode.flavors import flavor
+
     p, lim, sp, r, c, pr, m = (profile[s] for s in ("printer", "limits", "speeds", "retraction", "cooling", "print", "material"))
     ox, oy = p.origin
     w, d = p.bed_size
@@ -287,7 +286,7 @@ def prusaslicer_config(profile, first_layer_height: float, layer_height: float, 
         "bed_shape": f"{_num(ox)}x{_num(oy)},{_num(ox + w)}x{_num(oy)},{_num(ox + w)}x{_num(oy + d)},{_num(ox)}x{_num(oy + d)}",
         "max_print_height": _num(p.max_height),
         "nozzle_diameter": _num(p.nozzle_diameter),
-        "gcode_flavor": GCODE_FLAVORS[p.flavor],
+        "gcode_flavor": flavor(p.flavor).prusaslicer,  # 2.5 has no Klipper flavour: Klipper takes Marlin 2 G-code
         "use_relative_e_distances": int(p.relative_e),
         # PrusaSlicer refuses relative E without a reset at each layer (float accuracy)
         "layer_gcode": "G92 E0" if p.relative_e else "",

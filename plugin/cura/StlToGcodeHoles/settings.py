@@ -41,6 +41,11 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+try:  # inside Cura: the copy of gcodegen/gcode/flavors.py that install-cura-plugin puts beside this file
+    from . import flavors
+except ImportError:  # from the source tree (tests, stl2gcode itself)
+    from gcodegen.gcode import flavors
+
 CURA_KEYS = (
     "machine_name", "machine_gcode_flavor", "machine_width", "machine_depth", "machine_height",
     "machine_center_is_zero", "machine_heated_bed", "machine_nozzle_size", "material_diameter",
@@ -141,15 +146,18 @@ def _put(section: dict, key: str, value) -> None:
 
 
 def _flavor(values, notes) -> str:
+    """printer.flavor of Cura's machine_gcode_flavor (gcodegen.gcode.flavors, Flavor.cura_names);
+    a start G-code calling a Klipper start macro makes it klipper."""
     start = str(values.get("machine_start_gcode") or "")
     if re.search(r"^\s*(PRINT_START|START_PRINT)\b", start, re.MULTILINE | re.IGNORECASE):
         return "klipper"
-    f = str(values.get("machine_gcode_flavor") or "").lower()
-    if "reprap (reprap)" in f or f == "reprap":
-        return "reprapfirmware"
-    if f and "marlin" not in f and "volumetric" not in f and "repetier" not in f:
-        notes.append(f"G-code flavor {values.get('machine_gcode_flavor')!r} has no stl2gcode equivalent; wrote marlin2")
-    return "marlin2"
+    cura_flavor = str(values.get("machine_gcode_flavor") or "")
+    found = flavors.from_cura(cura_flavor) if cura_flavor else None
+    if found is None:
+        if cura_flavor:
+            notes.append(f"G-code flavor {cura_flavor!r} has no stl2gcode equivalent; wrote {flavors.NAMES[0]}")
+        return flavors.NAMES[0]
+    return found.name
 
 
 _TOKEN = re.compile(r"\{\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:,\s*[-0-9A-Za-z_]+\s*)?\}")
