@@ -45,6 +45,7 @@ __all__ = [
     "parse_duration",
     "prusaslicer_reported_time",
     "cura_reported_time",
+    "cura_time_is_placeholder",
     "limits_from_profile",
     "detect_flavor",
     "estimate_command",
@@ -92,6 +93,7 @@ class Estimate:
         block_speeds: (moves, 3) entry, peak and exit speed of each block, mm/s.
         limits: the limits in force at the end of the file (profile + G-code overrides).
         limits_from_gcode: True if the file set any limit (M201/M203/M204/M205/SET_VELOCITY_LIMIT).
+        limit_commands: the commands that set them, in order of first use (e.g. ("M204", "M205")).
         flavor, planner: as passed.
     """
 
@@ -113,6 +115,7 @@ class Estimate:
     flavor: str
     planner: str
     warnings: list[str] = field(default_factory=list)
+    limit_commands: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """JSON-ready summary (no per-block arrays)."""
@@ -130,6 +133,7 @@ class Estimate:
             "layer_z": [None if math.isnan(z) else float(z) for z in self.layer_z],
             "limits": self.limits.as_mapping(),
             "limits_from_gcode": self.limits_from_gcode,
+            "limit_commands": list(self.limit_commands),
             "flavor": self.flavor,
             "planner": self.planner,
             "warnings": list(self.warnings),
@@ -324,6 +328,7 @@ class _EstimateReader(GcodeReader):
             events=self.events,
             limits_from_gcode=self.limits_from_gcode,
             warnings=self.warnings,
+            limit_commands=tuple(self.limit_commands),
         )
 
 
@@ -466,6 +471,7 @@ def estimate_gcode(
         flavor=flav.name,
         planner=planner,
         warnings=parsed.warnings,
+        limit_commands=parsed.limit_commands,
     )
 
 
@@ -527,13 +533,26 @@ def prusaslicer_reported_time(text: str) -> float | None:
 
 
 
-_CURA_TIME_RE = re.compile(r"^;TIME:\s*(\d+(?:\.\d*)?)\s*$", re.MULTILINE)
+_CURA_TIME_RE = re.compile(r"^;(?:PRINT\.)?TIME:\s*(\d+(?:\.\d*)?)\s*$", re.MULTILINE)
+#: what CuraEngine's command line writes in the header before it has sliced (Cura's front end puts the
+#: real header, which the engine prints to its log after slicing, in its place)
+CURA_PLACEHOLDER_TIME = 6666.0
 
 
 def cura_reported_time(text: str) -> float | None:
-    """The ``;TIME:6666`` value of a Cura (CuraEngine) file, in s (its own estimate)."""
-    m = _CURA_TIME_RE.search(text)
-    return float(m.group(1)) if m else None
+    """Cura's own estimate, s: the ``;TIME:`` (Griffin: ``;PRINT.TIME:``) line of its header; None
+    without one, or when it is CuraEngine's placeholder (;TIME:6666, see `cura_time_is_placeholder`)."""
+    m = _CURA_TIME_RE.search(text[:20000])
+    if not m or cura_time_is_placeholder(text):
+        return None
+    return float(m.group(1))
+
+
+def cura_time_is_placeholder(text: str) -> bool:
+    """The header is the one CuraEngine's command line writes before slicing (;TIME:6666, no filament)."""
+    head = text[:20000]
+    m = _CURA_TIME_RE.search(head)
+    return bool(m) and float(m.group(1)) == CURA_PLACEHOLDER_TIME and re.search(r"^;Filament used: 0m\s*$", head, re.MULTILINE) is not None
 
 
 # --------------------------------------------------------------------------------------------
@@ -541,18 +560,18 @@ def cura_reported_time(text: str) -> float | None:
 
 _PRUSA_FLAVOR_RE = re.compile(r"^;\s*gcode_flavor\s*=\s*(\w+)", re.MULTILINE)
 _CURA_FLAVOR_RE = re.compile(r"^;FLAVOR:(.+)$", re.MULTILINE)
-_KLIPPER_RE = re.compile(r"^\s*(SET_VELOCITY_LIMIT|PRINT_START|SET_PRESSURE_ADVANCE|EXCLUDE_OBJECT_DEFINE)\b", re.MULTILINE)
 
 
 def detect_flavor(text: str) -> str:
     """Firmware flavour a G-code file was written for, as the estimator reads it: PrusaSlicer's
-    ``; gcode_flavor = ...``, Klipper-only commands, Cura's ``;FLAVOR:``, else "marlin2"."""
+    ``; gcode_flavor = ...``, a firmware's own commands (Klipper's), Cura's ``;FLAVOR:``, else "marlin2"."""
     m = _PRUSA_FLAVOR_RE.search(text)
     found = flavors.from_prusaslicer(m.group(1)) if m else None
     if found is not None and found.estimate_as == found.name:
         return found.name
-    if _KLIPPER_RE.search(text):
-        return "klipper"
+    by_commands = flavors.from_commands(text)
+    if by_commands is not None:
+        return by_commands.estimate_as
     m = _CURA_FLAVOR_RE.search(text)
     found = found or (flavors.from_cura(m.group(1)) if m else None)
     return found.estimate_as if found else "marlin2"
@@ -561,8 +580,10 @@ def detect_flavor(text: str) -> str:
 def estimate_command(gcode_path: str | os.PathLike, profile=None, as_json: bool = False) -> str:
     """What ``stl2gcode estimate FILE.gcode [--profile P] [--json]`` prints.
 
-    Limits the file sets win; the profile (default: PrusaSlicer's MK3S limits) fills the rest.
-    Without a profile the flavour is detected from the file.
+    Limits the file sets win; the profile (default: the profile schema's, PrusaSlicer's MK3S)
+    fills the rest, and when the file sets no maximum feedrate / acceleration (M201, M203,
+    SET_VELOCITY_LIMIT) one line says which were assumed. Without a profile the flavour is detected
+    from the file. PrusaSlicer's and Cura's own estimates from the file's header are shown beside ours.
     """
     import json
 
@@ -575,8 +596,11 @@ def estimate_command(gcode_path: str | os.PathLike, profile=None, as_json: bool 
         limits, flavor = MachineLimits(), detect_flavor(text)
     est = estimate_gcode(text, limits, flavor)
     reported = prusaslicer_reported_time(text)
+    cura = cura_reported_time(text)
+    assumed = _assumed_limits(est, limits, profile)
     if as_json:
-        out = {"file": os.fspath(gcode_path), **est.to_dict(), "prusaslicer_estimate_s": reported}
+        out = {"file": os.fspath(gcode_path), **est.to_dict(), "prusaslicer_estimate_s": reported, "cura_estimate_s": cura,
+               "assumed_limits": assumed}
         return json.dumps(out, indent=1)
     lines = [f"{os.fspath(gcode_path)} ({est.flavor}{', limits from the G-code' if est.limits_from_gcode else ''})", est.summary()]
     if reported is not None:
@@ -585,6 +609,42 @@ def estimate_command(gcode_path: str | os.PathLike, profile=None, as_json: bool 
             f"PrusaSlicer's own estimate: {format_duration(reported)} (no heating; our motion time "
             f"{format_duration(est.motion_s)}, our re-run of its planner {format_duration(ps.total_s)})"
         )
+    if cura is not None:
+        lines.append(
+            f"Cura's own estimate: {format_duration(cura)} (its ;TIME:; ours {format_duration(est.total_s)}: motion "
+            f"{format_duration(est.motion_s)}, heating {format_duration(est.heating_s)})"
+        )
+    elif cura_time_is_placeholder(text):
+        lines.append("Cura's own estimate: none in the file (;TIME:6666 is CuraEngine's placeholder: its command line "
+                     "writes the real header only to its log)")
+    if assumed is not None:
+        lim = assumed["limits"]
+        lines.append(
+            f"limits assumed: the file sets no maximum feedrate or acceleration (no {assumed['missing']}), so {assumed['from']}: "
+            f"feedrate {_xyze(lim['max_feedrate'])} mm/s, acceleration {_xyze(lim['max_acceleration'])} mm/s², "
+            f"print / retract / travel {lim['print_acceleration']:g} / {lim['retract_acceleration']:g} / "
+            f"{lim['travel_acceleration']:g} mm/s²"
+            + (f" (then the file's {', '.join(est.limit_commands)})" if est.limit_commands else "")
+        )
     for w in est.warnings[:5]:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
+
+
+def _assumed_limits(est: Estimate, limits: MachineLimits, profile) -> dict | None:
+    """Which maximum feedrates / accelerations the estimate assumed, when the file sets none: the
+    profile's, or the defaults (the profile schema's). None when the file sets them."""
+    maxima = ("M201", "M203") if flavors.flavor(est.flavor).reads_m201_m205 else ("SET_VELOCITY_LIMIT",)
+    if any(c in est.limit_commands for c in (*maxima, "SET_VELOCITY_LIMIT")):
+        return None
+    if profile is None:
+        source = "the defaults (the profile schema's: PrusaSlicer's MK3S)"
+    elif isinstance(profile, (str, os.PathLike)):
+        source = f"the {os.fspath(profile)} profile's"
+    else:
+        source = "the profile's"
+    return {"from": source, "missing": "/".join(maxima), "limits": limits.as_mapping()}
+
+
+def _xyze(values) -> str:
+    return " ".join(f"{axis}{v:g}" for axis, v in zip("XYZE", values))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -24,6 +25,7 @@ from gcodegen.estimate import (
     parse_duration,
     prusaslicer_reported_time,
 )
+from gcodegen.profile import load_profile
 
 A = 1000.0  # mm/s², every acceleration of the test machine
 V = 50.0  # mm/s
@@ -584,6 +586,64 @@ def test_matches_prusaslicer_on_a_box(tmp_path):
     assert fw.motion_s == pytest.approx(ref, rel=0.03)
     ps = estimate_file(out, lim, planner="prusaslicer")
     assert ps.total_s == pytest.approx(ref, abs=1.5)
+
+
+def _outward_box_stl(path, size, at=(0.0, 0.0)):
+    from holeopt.mesh import save_stl
+
+    tri = _box_triangles(*size)
+    centre = np.array(size) / 2.0
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    inward = np.einsum("ij,ij->i", n, tri.mean(axis=1) - centre) < 0
+    tri[inward] = tri[inward][:, ::-1]
+    save_stl(path, tri + np.array([at[0], at[1], 0.0]))
+
+
+@pytest.mark.skipif(shutil.which("CuraEngine") is None, reason="CuraEngine is not on PATH (apt-get install cura-engine)")
+def test_estimate_command_shows_curas_own_time(tmp_path):
+    """On CuraEngine's G-code, as Cura saves it (the real header it logs after slicing in place of its
+    ;TIME:6666 placeholder), `stl2gcode estimate` prints Cura's ;TIME: beside ours and which limits it
+    assumed (CuraEngine sends no M201/M203)."""
+    import json
+
+    from gcodegen.estimate import estimate_command
+
+    resources = "/usr/share/cura/resources"
+    definition = f"{resources}/definitions/creality_ender3.def.json"
+    if not os.path.exists(definition):
+        pytest.skip(f"{definition} missing (apt-get install cura)")
+    stl = tmp_path / "box.stl"
+    _outward_box_stl(stl, (20.0, 15.0, 6.0), at=(100.0, 100.0))
+    raw = tmp_path / "engine.gcode"
+    env = dict(os.environ, CURA_ENGINE_SEARCH_PATH=f"{resources}/definitions:{resources}/extruders")
+    proc = subprocess.run(["CuraEngine", "slice", "-v", "-j", definition, "-s", "machine_gcode_flavor=RepRap (Marlin/Sprinter)",
+                           "-e0", "-s", "machine_nozzle_size=0.4", "-l", str(stl), "-o", str(raw)],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0 and raw.exists(), proc.stderr[-500:]
+    engine_text = raw.read_text()
+    assert ";TIME:6666\n" in engine_text  # the command line's placeholder
+    text = estimate_command(raw)
+    assert "Cura's own estimate: none in the file (;TIME:6666 is CuraEngine's placeholder" in text
+    header = proc.stderr.split("Gcode header after slicing:\n")[1].split("End of gcode header.")[0]
+    cura_s = int(re.search(r"^;TIME:(\d+)$", header, re.MULTILINE).group(1))
+    assert cura_s > 60
+    saved = tmp_path / "cura.gcode"
+    saved.write_text(header.rstrip("\n") + engine_text[engine_text.index("\n\n"):])
+    text = estimate_command(saved)
+    est = estimate_file(saved)
+    assert f"Cura's own estimate: {format_duration(cura_s)} (its ;TIME:; ours {format_duration(est.total_s)}" in text
+    assert 0.5 < est.motion_s / cura_s < 2.0  # the same print, estimated two ways
+    assumed = [line for line in text.splitlines() if line.startswith("limits assumed:")]
+    assert len(assumed) == 1 and "no M201/M203" in assumed[0] and "the defaults (the profile schema's" in assumed[0]
+    assert "feedrate X200 Y200 Z12 E120 mm/s" in assumed[0]  # MachineLimits() = the schema's [limits]
+    data = json.loads(estimate_command(saved, profile="ender3", as_json=True))
+    assert data["cura_estimate_s"] == cura_s and data["prusaslicer_estimate_s"] is None
+    assert data["assumed_limits"]["from"] == "the ender3 profile's"
+    assert data["assumed_limits"]["limits"]["max_feedrate"] == list(load_profile("ender3", "pla").limits.max_feedrate)
+    # a file that sets its limits assumes none
+    with_limits = tmp_path / "limits.gcode"
+    with_limits.write_text("M201 X500 Y500 Z100 E5000\nM203 X300 Y300 Z10 E60\n" + saved.read_text())
+    assert "limits assumed" not in estimate_command(with_limits)
 
 
 # ---------------------------------------------------------------- move blocks (our writer's items)

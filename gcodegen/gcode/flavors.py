@@ -13,6 +13,7 @@ Standard library only: the Cura plugin runs this file inside Cura, where gcodege
 from __future__ import annotations
 
 import difflib
+import re
 from dataclasses import dataclass
 
 try:
@@ -20,7 +21,7 @@ try:
 except ImportError:  # inside Cura (the plugin's copy): no holeopt
     UserError = ValueError  # type: ignore[misc,assignment]
 
-__all__ = ["Flavor", "FLAVORS", "NAMES", "flavor", "from_prusaslicer", "from_cura"]
+__all__ = ["Flavor", "FLAVORS", "NAMES", "flavor", "from_prusaslicer", "from_cura", "from_commands"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,8 @@ class Flavor:
             "both" (until the target is reached either way, Klipper).
         estimate_as: the flavour the estimator reads this one as and reports (RepRapFirmware: marlin2,
             same M201/M203/M204 meaning; its M566 jerk is not read).
+        signature_commands: commands only this firmware takes: a file (or a start G-code) using one
+            is for this flavour when nothing else says.
         hotend_set / hotend_wait: the lines that set / set and wait for the hotend temperature,
             ``{t}`` the temperature in °C.
         bed_set / bed_wait: the same for the bed.
@@ -74,6 +77,7 @@ class Flavor:
     motion: str
     heater_wait_s: str
     estimate_as: str
+    signature_commands: tuple[str, ...] = ()
     hotend_set: str = "M104 S{t} ; set temperature"
     hotend_wait: tuple[str, ...] = ("M109 S{t} ; set temperature and wait for it to be reached",)
     bed_set: str = "M140 S{t} ; set bed temperature"
@@ -107,6 +111,7 @@ FLAVORS: tuple[Flavor, ...] = (
         cura="Marlin", cura_names=(),
         limits_commands="klipper", junction_deviation=False, m204="S", reads_m201_m205=False,
         motion="klipper", heater_wait_s="both", estimate_as="klipper",
+        signature_commands=("SET_VELOCITY_LIMIT", "PRINT_START", "START_PRINT", "SET_PRESSURE_ADVANCE", "EXCLUDE_OBJECT_DEFINE"),
         object_labels="exclude_object", pressure_advance="SET_PRESSURE_ADVANCE ADVANCE={}",
     ),
     Flavor(
@@ -150,6 +155,14 @@ def from_prusaslicer(gcode_flavor: str) -> Flavor | None:
 def prusaslicer_names() -> tuple[str, ...]:
     """Every PrusaSlicer `gcode_flavor` value we read, sorted."""
     return tuple(sorted(_BY_PRUSASLICER))
+
+
+def from_commands(text: str) -> Flavor | None:
+    """The flavour whose signature commands `text` (G-code) uses at the start of a line, if any."""
+    for f in FLAVORS:
+        if f.signature_commands and re.search(rf"^\s*({'|'.join(f.signature_commands)})\b", text, re.MULTILINE | re.IGNORECASE):
+            return f
+    return None
 
 
 def from_cura(cura_flavor: str) -> Flavor | None:

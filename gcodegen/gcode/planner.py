@@ -62,6 +62,7 @@ class Parsed:
     events: list[tuple]  # (move_index, kind, heater, value, wait_mode, type_id, lc, lcura)
     limits_from_gcode: bool
     warnings: list[str]
+    limit_commands: tuple[str, ...] = ()  # the commands that set limits in the file, first use first
 
 
 @dataclass

@@ -222,6 +222,7 @@ class GcodeReader:
     rel_xyz, rel_e, scale (mm per unit), feed_scale (mm per unit of F), feed (mm/s, with the M220
     factor), feed_mult, tool,
     limits (the current limit row, columns gcodegen.gcode.limits.L_*), limits_from_gcode,
+    limit_commands (the commands that set limits, first use first),
     moved (a move has been reported), commands / motion_lines (G/M/T or known Klipper command lines /
     G0-G3 lines read),
     warnings.
@@ -247,6 +248,7 @@ class GcodeReader:
         self.reads_m201_m205 = prusaslicer or self.flavor.reads_m201_m205
         self.limits = limits_row(limits if limits is not None else MachineLimits())
         self.limits_from_gcode = False
+        self.limit_commands: dict[str, None] = {}  # the commands that set limits, in order of first use
         self.accel_caps = None  # PrusaSlicer clamps M204 values to its config's accelerations
         self.pos = [0.0, 0.0, 0.0, 0.0]
         self.off = [0.0, 0.0, 0.0, 0.0]
@@ -530,17 +532,18 @@ class GcodeReader:
 
     # ---------------------------------------------------------------- limits
 
-    def _limits_changed(self, line_no):
+    def _limits_changed(self, line_no, cu):
         self.limits_from_gcode = True
+        self.limit_commands[cu] = None
         self.on_limits(line_no)
 
     def _max_acceleration(self, line_no, cu, code):
-        self._axis_limits(line_no, code, L_ACC.start)
+        self._axis_limits(line_no, cu, code, L_ACC.start)
 
     def _max_feedrate(self, line_no, cu, code):
-        self._axis_limits(line_no, code, L_FEED.start)
+        self._axis_limits(line_no, cu, code, L_FEED.start)
 
-    def _axis_limits(self, line_no, code, first):
+    def _axis_limits(self, line_no, cu, code, first):
         if not self.reads_m201_m205:
             return
         ws = words(code)
@@ -549,7 +552,7 @@ class GcodeReader:
         for k, a in _AXES:
             if k in ws:
                 self.limits[first + a] = ws[k] * self.scale
-        self._limits_changed(line_no)
+        self._limits_changed(line_no, cu)
 
     def _jerk(self, line_no, cu, code):
         if not self.reads_m201_m205:
@@ -569,7 +572,7 @@ class GcodeReader:
             lim[L_MINT] = ws["T"]
         if "J" in ws and not self.prusaslicer:
             lim[L_JD] = ws["J"]
-        self._limits_changed(line_no)
+        self._limits_changed(line_no, cu)
 
     def _acceleration(self, line_no, cu, code):
         ws = words(code)
@@ -611,7 +614,7 @@ class GcodeReader:
                 lim[L_RETRACT] = ws["R"]
             if "T" in ws:
                 lim[L_TRAVEL] = ws["T"]
-        self._limits_changed(line_no)
+        self._limits_changed(line_no, cu)
 
     def _velocity_limit(self, line_no, cu, code):
         args = klipper_args(code)
@@ -630,4 +633,4 @@ class GcodeReader:
         except ValueError:
             self.warnings.append(f"line {line_no + 1}: ignored unreadable {code.strip()!r}")
             return
-        self._limits_changed(line_no)
+        self._limits_changed(line_no, cu)

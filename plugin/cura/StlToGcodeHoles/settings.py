@@ -147,10 +147,10 @@ def _put(section: dict, key: str, value) -> None:
 
 def _flavor(values, notes) -> str:
     """printer.flavor of Cura's machine_gcode_flavor (gcodegen.gcode.flavors, Flavor.cura_names);
-    a start G-code calling a Klipper start macro makes it klipper."""
-    start = str(values.get("machine_start_gcode") or "")
-    if re.search(r"^\s*(PRINT_START|START_PRINT)\b", start, re.MULTILINE | re.IGNORECASE):
-        return "klipper"
+    a start G-code using a firmware's own commands (Klipper's PRINT_START macro, …) makes it that one."""
+    by_commands = flavors.from_commands(str(values.get("machine_start_gcode") or ""))
+    if by_commands is not None:
+        return by_commands.name
     cura_flavor = str(values.get("machine_gcode_flavor") or "")
     found = flavors.from_cura(cura_flavor) if cura_flavor else None
     if found is None:
