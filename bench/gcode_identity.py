@@ -13,8 +13,9 @@ PrusaSlicer and CuraEngine; with --write it saves everything under --base, witho
 Cases (name: stl2gcode options): see CONFIGS. The PrusaSlicer / CuraEngine G-code is made once,
 at --write, and kept in BASE/ext/, so a compare run estimates the very same files.
 
-Compared: every G-code and --summary JSON byte for byte; `estimate_command` text and JSON of every
-file (with and without --profile). With --allow-new, lines / JSON keys that the baseline lacks are
+Compared: every G-code byte for byte, every --summary JSON byte for byte after its own output path
+(BASE.new/…) is read as BASE/…; `estimate_command` text and JSON of every file (with and without
+--profile), paths likewise. --no-run compares the last run's BASE.new again. With --allow-new, lines / JSON keys that the baseline lacks are
 listed but not counted as differences (a new report line is not a changed number).
 Exit status 0: identical; 1: something differs (listed).
 """
@@ -161,7 +162,7 @@ def compare_estimate(key: str, old: str, new: str, allow_new: bool) -> tuple[lis
     """(differences, additions) between two estimate_command outputs."""
     if old == new:
         return [], []
-    if key.endswith("json"):
+    if key.endswith("json") and not old.startswith("error:") and not new.startswith("error:"):
         a, b = json.loads(old), json.loads(new)
         diffs = [f"{key}: {k}: {a[k]!r} -> {b.get(k, '<missing>')!r}" for k in a if a[k] != b.get(k, object())]
         added = [f"{key}: new key {k} = {b[k]!r}" for k in b if k not in a]
@@ -183,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", type=Path, default=MODELS, help="parts folder (default: %(default)s)")
     ap.add_argument("--allow-new", action="store_true", help="new estimate lines / JSON keys are not differences")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-run", action="store_true", help="compare the outputs of the last run (BASE.new) again, without running")
     args = ap.parse_args(argv)
     if not args.models.is_dir():
         print(f"{args.models}: not found (../shared is absent); pass --models DIR", file=sys.stderr)
@@ -195,37 +197,47 @@ def main(argv: list[str] | None = None) -> int:
         if not (base / "estimates.json").exists():
             print(f"{base}: no baseline; run with --write first", file=sys.stderr)
             return 2
-        shutil.rmtree(out, ignore_errors=True)
+        if not args.no_run:
+            shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
 
     jobs = slice_jobs(args.models)
-    with ThreadPoolExecutor(args.workers) as pool:
-        failures = [f for f in pool.map(lambda j: run_slice(exe, args.code, out, *j), jobs) if f]
-    for f in failures:
-        print(f)
-    if args.write:
-        make_external(base / "ext", args.models)
+    failures = []
     ext = sorted((base / "ext").glob("*.gcode"))
-    ours = sorted(out.glob("*/*.gcode"))
-    estimates = run_estimates(sys.executable, args.code, ours, out)
-    estimates.update({f"ext/{k}": v for k, v in run_estimates(sys.executable, args.code, ext, base / "ext").items()})
-    (out / "estimates.json").write_text(json.dumps(estimates, indent=0, sort_keys=True))
+    if args.no_run:
+        estimates = json.loads((out / "estimates.json").read_text())
+    else:
+        with ThreadPoolExecutor(args.workers) as pool:
+            failures = [f for f in pool.map(lambda j: run_slice(exe, args.code, out, *j), jobs) if f]
+        for f in failures:
+            print(f)
+        if args.write:
+            make_external(base / "ext", args.models)
+            ext = sorted((base / "ext").glob("*.gcode"))
+        ours = sorted(out.glob("*/*.gcode"))
+        estimates = run_estimates(sys.executable, args.code, ours, out)
+        estimates.update({f"ext/{k}": v for k, v in run_estimates(sys.executable, args.code, ext, base / "ext").items()})
+        (out / "estimates.json").write_text(json.dumps(estimates, indent=0, sort_keys=True))
     if args.write:
         print(f"wrote {len(jobs)} slices, {len(ext)} external G-codes, {len(estimates)} estimates to {base}")
         return 1 if failures else 0
+
+    # the outputs name their own paths (summary "path", estimate "file" and first line): BASE.new → BASE
+    def here(text: str) -> str:
+        return text.replace(str(out), str(base))
 
     diffs, added = list(failures), []
     for key, _stl, _opts in jobs:
         for suffix in (".gcode", ".json"):
             a, b = base / f"{key}{suffix}", out / f"{key}{suffix}"
-            if not b.exists() or a.read_bytes() != b.read_bytes():
+            if not b.exists() or a.read_bytes() != (b.read_bytes() if suffix == ".gcode" else here(b.read_text()).encode()):
                 diffs.append(f"{key}{suffix}: differs")
     old = json.loads((base / "estimates.json").read_text())
     for key, text in old.items():
         if key not in estimates:
             diffs.append(f"{key}: estimate missing")
             continue
-        d, a = compare_estimate(key, text, estimates[key], args.allow_new)
+        d, a = compare_estimate(key, text, here(estimates[key]), args.allow_new)
         diffs += d
         added += a
     for line in added:
