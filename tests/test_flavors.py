@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from gcodegen.estimate import detect_flavor, estimate_gcode
@@ -19,8 +20,6 @@ from gcodegen.toolpath import LayerPaths, Path
 from gcodegen.writer import write_gcode
 from holeopt.errors import UserError
 from tests.conftest import REPO, require_program
-
-import numpy as np
 
 SQUARE = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
 #: PrusaSlicer 2.5 has no Klipper flavour: a Klipper printer's 3MF gets marlin2 (the G-code Klipper takes)

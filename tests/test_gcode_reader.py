@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gcodegen.estimate import estimate_gcode, read_moves
-from gcodegen.gcode.planner import M_E, M_X, M_Z
+from gcodegen.gcode.planner import M_E, M_X
 from gcodegen.gcode.reader import GcodeReader
 from twin import parse_gcode
 
