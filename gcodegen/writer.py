@@ -49,7 +49,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
+from gcodegen.estimate import format_duration
+from gcodegen.gcode.flavors import Flavor, flavor
+from gcodegen.gcode.reader import GcodeItems, MoveBlock
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
 from holeopt.errors import UserError
@@ -95,24 +97,9 @@ SPEED_KEYS = {
     "top_solid_infill": "top_solid_infill",
     "bridge_infill": "bridge",
 }
-#: printer.flavor -> Cura ;FLAVOR: value
-CURA_FLAVORS = {"marlin2": "Marlin", "marlin": "Marlin", "klipper": "Marlin", "reprapfirmware": "RepRap (RepRap)"}
 
 GENERATOR = "stl2gcode"
 
-# per-flavour forms: to move into gcodegen/gcode/flavors.py
-#   progress: M73 form ({percent}, {minutes}) or None; object_labels: "m486", "m486_rrf", "exclude_object";
-#   firmware_retract: (retract, unretract) commands; pressure_advance: the command with {k}
-FLAVOR_FORMS: dict[str, dict[str, Any]] = {
-    "marlin2": {"progress": "M73 P{percent} R{minutes}", "object_labels": "m486",
-                "firmware_retract": ("G10", "G11"), "pressure_advance": "M900 K{k} ; linear advance"},
-    "marlin": {"progress": "M73 P{percent} R{minutes}", "object_labels": "m486",
-               "firmware_retract": ("G10", "G11"), "pressure_advance": "M900 K{k} ; linear advance"},
-    "klipper": {"progress": "M73 P{percent} R{minutes}", "object_labels": "exclude_object",
-                "firmware_retract": ("G10", "G11"), "pressure_advance": "SET_PRESSURE_ADVANCE ADVANCE={k}"},
-    "reprapfirmware": {"progress": None, "object_labels": "m486_rrf",
-                       "firmware_retract": ("G10", "G11"), "pressure_advance": "M572 D0 S{k} ; pressure advance"},
-}
 #: at most this many corners in the EXCLUDE_OBJECT_DEFINE polygon
 LABEL_POLYGON_POINTS = 40
 #: path kinds that print no part of the part (a G-code of only these is refused)
@@ -328,70 +315,80 @@ def check_template_temperatures(gcode: str, profile: Profile, where: str) -> Non
 
 
 def limits_gcode(profile: Profile) -> list[str]:
-    """The machine-limit commands for the printer's flavour ([] when limits.emit_limits is false).
+    """The machine-limit commands for the printer's flavour ([] when limits.emit_limits is false),
+    in the flavour's `limits_commands` form (gcodegen.gcode.flavors):
 
-    marlin2: M201, M203 (mm/s), M204 P R T, M205 X Y Z E, M205 S T, M205 J (when junction_deviation > 0)
-    marlin:  the same without M205 J
+    marlin: M201, M203 (mm/s), M204 P R T, M205 X Y Z E, M205 S T, M205 J (when the flavour takes
+        it and junction_deviation > 0)
     klipper: SET_VELOCITY_LIMIT VELOCITY ACCEL SQUARE_CORNER_VELOCITY
     reprapfirmware: M201, M203 (mm/min, I = minimum feedrate), M204 P T, M566 (mm/min)
     """
-    lim = profile.limits
-    if not lim.emit_limits:
+    if not profile.limits.emit_limits:
         return []
-    flavor = profile.printer.flavor
+    flav = flavor(profile.printer.flavor)
+    return _LIMIT_WRITERS[flav.limits_commands](profile.limits, flav)
+
+
+def _i(v: float) -> int:
+    return int(v + 0.5)
+
+
+def _klipper_limits(lim, flav: Flavor) -> list[str]:
+    fx, fy = lim.max_feedrate[:2]
+    return [
+        f"SET_VELOCITY_LIMIT VELOCITY={fmt_num(min(fx, fy), 2)} ACCEL={fmt_num(lim.print_acceleration, 2)} "
+        f"SQUARE_CORNER_VELOCITY={fmt_num(lim.square_corner_velocity, 2)} "
+        "; sets velocity (mm/sec), acceleration (mm/sec^2) and square corner velocity (mm/sec)"
+    ]
+
+
+def _reprapfirmware_limits(lim, flav: Flavor) -> list[str]:
     fx, fy, fz, fe = lim.max_feedrate
     ax, ay, az, ae = lim.max_acceleration
     jx, jy, jz, je = lim.jerk
+    minimum = f" I{_i(lim.minimum_feedrate * 60)}" if lim.minimum_feedrate > 0 else ""
+    return [
+        f"M201 X{_i(ax)} Y{_i(ay)} Z{_i(az)} E{_i(ae)} ; sets maximum accelerations, mm/sec^2",
+        f"M203 X{_i(fx * 60)} Y{_i(fy * 60)} Z{_i(fz * 60)} E{_i(fe * 60)}{minimum} ; sets maximum feedrates, mm/min",
+        f"M204 P{_i(lim.print_acceleration)} T{_i(lim.travel_acceleration)} ; sets print and travel acceleration, mm/sec^2",
+        f"M566 X{jx * 60:.2f} Y{jy * 60:.2f} Z{jz * 60:.2f} E{je * 60:.2f} ; sets the jerk limits, mm/min",
+    ]
 
-    def i(v: float) -> int:
-        return int(v + 0.5)
 
-    if flavor == "klipper":
-        return [
-            f"SET_VELOCITY_LIMIT VELOCITY={fmt_num(min(fx, fy), 2)} ACCEL={fmt_num(lim.print_acceleration, 2)} "
-            f"SQUARE_CORNER_VELOCITY={fmt_num(lim.square_corner_velocity, 2)} "
-            "; sets velocity (mm/sec), acceleration (mm/sec^2) and square corner velocity (mm/sec)"
-        ]
-    out = [f"M201 X{i(ax)} Y{i(ay)} Z{i(az)} E{i(ae)} ; sets maximum accelerations, mm/sec^2"]
-    if flavor == "reprapfirmware":
-        minimum = f" I{i(lim.minimum_feedrate * 60)}" if lim.minimum_feedrate > 0 else ""
-        out += [
-            f"M203 X{i(fx * 60)} Y{i(fy * 60)} Z{i(fz * 60)} E{i(fe * 60)}{minimum} ; sets maximum feedrates, mm/min",
-            f"M204 P{i(lim.print_acceleration)} T{i(lim.travel_acceleration)} ; sets print and travel acceleration, mm/sec^2",
-            f"M566 X{jx * 60:.2f} Y{jy * 60:.2f} Z{jz * 60:.2f} E{je * 60:.2f} ; sets the jerk limits, mm/min",
-        ]
-        return out
-    out += [
-        f"M203 X{i(fx)} Y{i(fy)} Z{i(fz)} E{i(fe)} ; sets maximum feedrates, mm/sec",
-        f"M204 P{i(lim.print_acceleration)} R{i(lim.retract_acceleration)} T{i(lim.travel_acceleration)} "
+def _marlin_limits(lim, flav: Flavor) -> list[str]:
+    fx, fy, fz, fe = lim.max_feedrate
+    ax, ay, az, ae = lim.max_acceleration
+    jx, jy, jz, je = lim.jerk
+    out = [
+        f"M201 X{_i(ax)} Y{_i(ay)} Z{_i(az)} E{_i(ae)} ; sets maximum accelerations, mm/sec^2",
+        f"M203 X{_i(fx)} Y{_i(fy)} Z{_i(fz)} E{_i(fe)} ; sets maximum feedrates, mm/sec",
+        f"M204 P{_i(lim.print_acceleration)} R{_i(lim.retract_acceleration)} T{_i(lim.travel_acceleration)} "
         "; sets acceleration (P, T) and retract acceleration (R), mm/sec^2",
         f"M205 X{jx:.2f} Y{jy:.2f} Z{jz:.2f} E{je:.2f} ; sets the jerk limits, mm/sec",
-        f"M205 S{i(lim.minimum_feedrate)} T{i(lim.minimum_travel_feedrate)} "
+        f"M205 S{_i(lim.minimum_feedrate)} T{_i(lim.minimum_travel_feedrate)} "
         "; sets the minimum extruding and travel feed rate, mm/sec",
     ]
-    if flavor == "marlin2" and lim.junction_deviation > 0:
+    if flav.junction_deviation and lim.junction_deviation > 0:
         out.append(f"M205 J{lim.junction_deviation:.3f} ; sets the junction deviation, mm")
     return out
 
 
+#: Flavor.limits_commands -> the writer of those commands
+_LIMIT_WRITERS = {"marlin": _marlin_limits, "klipper": _klipper_limits, "reprapfirmware": _reprapfirmware_limits}
+
+
 def hotend_temperature_gcode(profile: Profile, temperature: float, wait: bool) -> list[str]:
-    """Set (and optionally wait for) the hotend temperature: M104/M109, or G10 P0 S + M116 P0 on RepRapFirmware."""
+    """Set (and optionally wait for) the hotend temperature, in the flavour's commands (M104 / M109;
+    G10 P0 S + M116 P0 on RepRapFirmware)."""
+    flav = flavor(profile.printer.flavor)
     t = fmt_num(temperature, 1)
-    if profile.printer.flavor == "reprapfirmware":
-        out = [f"G10 P0 S{t} ; set temperature"]
-        if wait:
-            out.append("M116 P0 ; wait for temperature to be reached")
-        return out
-    if wait:
-        return [f"M109 S{t} ; set temperature and wait for it to be reached"]
-    return [f"M104 S{t} ; set temperature"]
+    return [line.format(t=t) for line in (flav.hotend_wait if wait else (flav.hotend_set,))]
 
 
 def bed_temperature_gcode(profile: Profile, temperature: float, wait: bool) -> list[str]:
+    flav = flavor(profile.printer.flavor)
     t = fmt_num(temperature, 1)
-    if wait:
-        return [f"M190 S{t} ; set bed temperature and wait for it to be reached"]
-    return [f"M140 S{t} ; set bed temperature"]
+    return [line.format(t=t) for line in (flav.bed_wait if wait else (flav.bed_set,))]
 
 
 def fan_gcode(percent: float) -> str:
@@ -400,41 +397,35 @@ def fan_gcode(percent: float) -> str:
     return f"M106 S{int(round(255 * min(percent, 100.0) / 100.0))} ; enable fan"
 
 
-def flavor_forms(profile: Profile) -> dict[str, Any]:
-    """The per-flavour command forms (FLAVOR_FORMS) of the profile's printer."""
-    return FLAVOR_FORMS[profile.printer.flavor]
-
-
 def retract_lines(profile: Profile, e_word: Callable[[float], str], length: float, feed: int) -> list[str]:
     """The lines of one retraction of `length` mm: G10 with printer.firmware_retraction (the firmware's
     length and speed), else ``G1 E-… F…`` (`e_word` formats the E move and advances an absolute E axis)."""
     if profile.printer.firmware_retraction:
-        return [f"{flavor_forms(profile)['firmware_retract'][0]} ; retract"]
+        return [f"{flavor(profile.printer.flavor).firmware_retract[0]} ; retract"]
     return [f"G1 {e_word(-length)} F{feed} ; retract"]
 
 
 def unretract_lines(profile: Profile, e_word: Callable[[float], str], length: float, feed: int) -> list[str]:
     """The lines undoing a retraction: G11 with printer.firmware_retraction, else ``G1 E… F…``."""
     if profile.printer.firmware_retraction:
-        return [f"{flavor_forms(profile)['firmware_retract'][1]} ; unretract"]
+        return [f"{flavor(profile.printer.flavor).firmware_retract[1]} ; unretract"]
     return [f"G1 {e_word(length)} F{feed} ; unretract"]
 
 
 def pressure_advance_lines(profile: Profile) -> list[str]:
     """material.pressure_advance for the flavour ([] when 0): M900 K, SET_PRESSURE_ADVANCE, M572 D0 S."""
     k = profile.material.pressure_advance
-    return [flavor_forms(profile)["pressure_advance"].format(k=fmt_num(k, 4))] if k > 0 else []
+    return [flavor(profile.printer.flavor).pressure_advance.format(fmt_num(k, 4))] if k > 0 else []
 
 
 def progress_line(profile: Profile, elapsed_s: float, total_s: float) -> str | None:
     """``M73 P<percent> R<minutes left>`` after `elapsed_s` of `total_s` (PrusaSlicer's rounding: percent
     floored, minutes rounded), or None when printer.progress_m73 is off or the flavour has no M73."""
-    form = flavor_forms(profile)["progress"]
-    if not profile.printer.progress_m73 or form is None:
+    if not profile.printer.progress_m73 or flavor(profile.printer.flavor).progress != "m73":
         return None
     percent = 100 if total_s <= 0 else min(100, max(0, int(round(100.0 * elapsed_s / total_s, 6))))  # 99.999… is 100
     minutes = max(0, int((round(max(total_s - elapsed_s, 0.0)) + 30) // 60))
-    return form.format(percent=percent, minutes=minutes)
+    return f"M73 P{percent} R{minutes}"
 
 
 def object_label_name(name: str) -> str:
@@ -467,7 +458,7 @@ def object_define_lines(profile: Profile, name: str, polygon: np.ndarray) -> lis
     ``EXCLUDE_OBJECT_DEFINE NAME= CENTER=x,y POLYGON=[[x,y],...]`` ([] when printer.object_labels is off)."""
     if not profile.printer.object_labels:
         return []
-    style = flavor_forms(profile)["object_labels"]
+    style = flavor(profile.printer.flavor).object_labels
     if style == "exclude_object":
         import shapely
 
@@ -483,7 +474,7 @@ def object_start_lines(profile: Profile, name: str) -> list[str]:
     """Before the object's moves of a layer: the comment and ``M486 S0`` or ``EXCLUDE_OBJECT_START``."""
     if not profile.printer.object_labels:
         return []
-    style = flavor_forms(profile)["object_labels"]
+    style = flavor(profile.printer.flavor).object_labels
     command = f"EXCLUDE_OBJECT_START NAME={name}" if style == "exclude_object" else "M486 S0"
     return [f"; printing object {name}", command]
 
@@ -492,7 +483,7 @@ def object_stop_lines(profile: Profile, name: str) -> list[str]:
     """After the object's moves of a layer: ``M486 S-1`` or ``EXCLUDE_OBJECT_END`` and the comment."""
     if not profile.printer.object_labels:
         return []
-    style = flavor_forms(profile)["object_labels"]
+    style = flavor(profile.printer.flavor).object_labels
     command = f"EXCLUDE_OBJECT_END NAME={name}" if style == "exclude_object" else "M486 S-1"
     return [command, f"; stop printing object {name}"]
 
@@ -953,8 +944,9 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
     for line in limits_gcode(profile):
         em.line(line)
     em.line("M107 ; disable fan")
-    if p.flavor == "reprapfirmware":
-        em.line("T0 ; select tool 0")
+    select_tool = flavor(p.flavor).select_tool
+    if select_tool:
+        em.line(select_tool)
     heats_hotend, heats_bed = start_gcode_heats(p.start_gcode, start)
     if not heats_bed and mat.first_layer_bed_temperature > 0:
         for line in bed_temperature_gcode(profile, mat.first_layer_bed_temperature, wait=False):
@@ -1111,7 +1103,7 @@ def header_lines(body: GcodeBody, estimated_time_s: float | None = None, header_
     version = generator_version()
     extra = dict(header_extra or {})
     if body.comment_style == "cura":
-        out = [f";FLAVOR:{CURA_FLAVORS[prof.printer.flavor]}"]
+        out = [f";FLAVOR:{flavor(prof.printer.flavor).cura}"]
         if estimated_time_s is not None:
             out.append(f";TIME:{int(round(estimated_time_s))}")
         out += [
