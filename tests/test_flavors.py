@@ -45,7 +45,7 @@ def test_every_flavour_resolves_by_name_and_alias(row):
         assert flavor(alias) is row
     assert flavor(row.estimate_as).estimate_as == row.estimate_as  # the estimator reads it as a flavour it knows
     assert row.limits_commands in ("marlin", "klipper", "reprapfirmware") and row.m204 in ("P/R/T", "S/T", "S")
-    assert row.object_labels in ("exclude_object", "m486", None) and row.progress in ("m73", None)
+    assert row.object_labels in ("exclude_object", "m486", "m486_rrf", None) and row.progress in ("m73", None)
     assert row.pressure_advance is None or row.pressure_advance.count("{}") == 1
 
 

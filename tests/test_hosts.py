@@ -23,7 +23,7 @@ import shapely
 pytest.importorskip("manifold3d")
 
 from gcodegen.estimate import estimate_gcode
-from gcodegen.pipeline import machine_limits
+from gcodegen.gcode.limits import limits_from_profile
 from gcodegen.profile import load_profile
 from gcodegen.thumbnails import parse_sizes, png_bytes, render
 from gcodegen.writer import write_gcode
@@ -180,9 +180,9 @@ def test_klipper_exclude_object_polygon_holds_every_extrusion_of_the_part(voron)
 def test_marlin_m486_and_printing_object_comments_are_balanced(prusa):
     text = prusa.read_text()
     layers = len(re.findall(r"^;LAYER_CHANGE$", text, re.M))
-    assert re.search(r"^M486 S0\nM486 Apart\nM486 S-1$", text, re.M)  # the object list at the start
+    assert re.search(r"^M486 S0\nM486 Atrestle\nM486 S-1$", text, re.M)  # the object list, named by its STL
     assert _balanced(text, "M486 S0", "M486 S-1") >= layers + 1
-    assert _balanced(text, "; printing object part", "; stop printing object part") >= layers + 1
+    assert _balanced(text, "; printing object trestle", "; stop printing object trestle") >= layers + 1
     assert "EXCLUDE_OBJECT" not in text
 
 
@@ -204,7 +204,7 @@ def test_m73_progress_rises_per_layer_and_does_not_change_the_estimate(prusa):
     percents, minutes = np.array(m73).T
     assert np.all(np.diff(percents) >= 0) and np.all(np.diff(minutes) <= 0)
     profile = load_profile("prusa_mk3s", "pla")
-    limits = machine_limits(profile)
+    limits, _ = limits_from_profile(profile)
     with_m73 = estimate_gcode(text, limits, flavor="marlin2").total_s
     without = estimate_gcode(re.sub(r"^M73 .*\n", "", text, flags=re.M), limits, flavor="marlin2").total_s
     assert with_m73 == without
