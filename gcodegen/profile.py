@@ -131,12 +131,20 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "z_hop": ("float", 0.0, Range(0.0, 10.0, "mm")),
         "min_travel": ("float", 1.0, ">=0"),
         "retract_on_layer_change": ("bool", True, None),
+        "combing": ("bool", True, None),
+        "combing_max_distance": ("float", 0.0, ">=0"),
+        "z_hop_only_when_leaving": ("bool", True, None),
+        "wipe": ("bool", False, None),
+        "wipe_distance": ("float", 1.0, Range(0.0, 20.0, "mm")),
     },
     "cooling": {
         "fan_speed": ("float", 100.0, "0..100"),
         "disable_fan_first_layers": ("int", 1, Range(0, 100_000)),
         "min_layer_time": ("float", 8.0, ">=0"),
         "min_print_speed": ("float", 10.0, SPEED),
+        "min_fan_speed": ("float", 35.0, "0..100"),
+        "fan_below_layer_time": ("float", 60.0, ">=0"),
+        "bridge_fan_speed": ("float", 100.0, "0..100"),
     },
     "print": {
         "perimeters": ("int", 2, Range(0, 100)),
@@ -147,6 +155,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "infill_angle": ("float", 45.0, None),
         "external_perimeters_first": ("bool", False, None),
         "seam": ("str", "aligned", None),
+        "seam_gap": ("float", 15.0, "0..100"),
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
         "first_layer_width": ("float", 0.5, Range(0.05, 6.0, "mm")),
         "skirt_loops": ("int", 1, Range(0, 100)),
@@ -904,18 +913,24 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
             put(R, ours, num(theirs))
     if has("retract_layer_change"):
         put(R, "retract_on_layer_change", _ini_first(ini["retract_layer_change"]) == "1")
+    if has("wipe"):
+        put(R, "wipe", _ini_first(ini["wipe"]) == "1")
 
     # --- cooling ---------------------------------------------------------------------------
     if any(has(k) for k in ("min_fan_speed", "max_fan_speed", "fan_always_on", "cooling")):
         always = has("fan_always_on") and _ini_first(ini["fan_always_on"]) == "1"
         cooling = not has("cooling") or _ini_first(ini["cooling"]) == "1"
-        if always and has("min_fan_speed"):
-            fan = num("min_fan_speed")
-        elif cooling and has("max_fan_speed"):
+        least = num("min_fan_speed") if always and has("min_fan_speed") else 0.0  # the fan between short layers
+        if cooling and has("max_fan_speed"):
             fan = num("max_fan_speed")
         else:
-            fan = 0.0
+            fan = least
         put(C, "fan_speed", fan)
+        put(C, "min_fan_speed", min(least, fan) if cooling else fan)
+    if has("fan_below_layer_time"):
+        put(C, "fan_below_layer_time", num("fan_below_layer_time"))
+    if has("bridge_fan_speed"):
+        put(C, "bridge_fan_speed", num("bridge_fan_speed"))
     if has("disable_fan_first_layers"):
         put(C, "disable_fan_first_layers", int(num("disable_fan_first_layers")))
     if has("slowdown_below_layer_time"):

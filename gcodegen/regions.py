@@ -780,7 +780,7 @@ def _ordered_layers(plan: _PlanInput, jobs: int) -> Iterator[LayerPaths]:
         height = float(plan.heights[i])
         paths, position, previous_seams = _order_layer(i, height, plan.outlines, plan.supports[i], work, plan.params,
                                                        position, previous_seams)
-        yield LayerPaths(index=i, z_top=float(plan.tops[i]), height=height, paths=paths)
+        yield LayerPaths(index=i, z_top=float(plan.tops[i]), height=height, paths=paths, boundaries=plan.outlines[i])
 
 
 # ----------------------------------------------------------------------------- layers in parallel

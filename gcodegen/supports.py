@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
@@ -292,5 +292,4 @@ def _with_interface(layer: LayerPaths, face, pattern: Rectilinear, width: float,
     for k, path in enumerate(layer.paths):
         if path.kind in ("skirt", "brim", "support"):
             at = k + 1
-    return LayerPaths(index=layer.index, z_top=layer.z_top, height=layer.height,
-                      paths=layer.paths[:at] + new + layer.paths[at:])
+    return replace(layer, paths=layer.paths[:at] + new + layer.paths[at:])

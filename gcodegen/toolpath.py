@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -48,9 +49,14 @@ class LayerPaths:
         z_top: top of the layer, mm (the nozzle height while printing it).
         height: layer height, mm (z_top minus the previous layer's z_top).
         paths: the paths, in the order they are to be printed.
+        boundaries: the layer's islands (its slice, oriented part frame, mm) as a shapely
+            (Multi)Polygon or a list of (N, 2) rings (outer counter-clockwise, holes clockwise);
+            the writer keeps travels inside them (gcodegen.travel). None: unknown, every travel is
+            taken as leaving the part.
     """
 
     index: int
     z_top: float
     height: float
     paths: list[Path] = field(default_factory=list)
+    boundaries: Any = None

@@ -28,6 +28,7 @@ import numpy as np
 from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
+from gcodegen.travel import LayerTravel, Travel, combing_inset, islands_of
 from holeopt.errors import UserError
 
 COMMENT_STYLES = ("prusaslicer", "cura")
@@ -78,6 +79,8 @@ GENERATOR = "stl2gcode"
 #: path kinds that print no part of the part (a G-code of only these is refused)
 _NOT_THE_PART = ("skirt", "brim", "support", "support_interface")
 _XY_EPS = 5e-4  # half a unit of the 3rd decimal: points closer than this print as the same point
+#: loops of these kinds stop short of their start by print.seam_gap
+_SEAM_GAP_KINDS = ("perimeter", "external_perimeter")
 
 
 def generator_version() -> str:
@@ -440,6 +443,7 @@ class _PreparedPath:
     seg: np.ndarray  # (k,) segment lengths of the rounded points
     length: float
     speed: float  # mm/s, before slow-down
+    closed: bool = False  # a loop (pts ends where it starts, unless a seam gap cut it short)
 
 
 def _checked_points(path: Path) -> np.ndarray:
@@ -486,7 +490,8 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
         if size >= 2:
             path = paths[k]
             seg = seg_all[begin : end - 1]
-            out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0))
+            out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0,
+                                     bool(path.closed)))
         begin = end
     return out
 
@@ -531,6 +536,12 @@ class _Emitter:
         self.z_f = _feed(profile.speeds.z)
         cool = profile.cooling
         self.fan_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None  # the fan starts here
+        self.fan_pwm = 0  # the fan's PWM value as last set (the preamble turns it off)
+        self.wipe_distance = r.wipe_distance if r.wipe else 0.0
+        # the wipe takes as long as the retraction would (at most at travel speed)
+        wipe_s = r.length / r.speed if r.length > 0 else 0.0
+        self.wipe_f = _feed(min(profile.speeds.travel, self.wipe_distance / wipe_s)) if wipe_s > 0 and self.wipe_distance > 0 else 0
+        self.last_path: np.ndarray | None = None  # (k, 2) points of the extrusion just printed (for a wipe)
         self.chunks: list[str] = []
         self.length = 0  # characters written so far
         self.items: list[str | MoveBlock] = []  # text chunks and MoveBlocks of chunks[:text_from]
@@ -589,20 +600,55 @@ class _Emitter:
             self.e = 0.0
 
     def retract(self) -> float:
-        """Retract if not yet retracted; returns the time taken (s)."""
+        """Retract if not yet retracted (wiping back along the path just printed when retraction.wipe
+        is on); returns the time taken (s)."""
         if self.retract_len <= 0 or self.retracted > 0:
             return 0.0
-        self.line(f"G1 {self._e_word(-self.retract_len)} F{self.retract_f} ; retract")
-        self.f = self.retract_f
+        wipe = None
+        if self.wipe_distance > 0 and self.last_path is not None and self.x is not None:
+            wipe = wipe_points(self.last_path, self.wipe_distance)
+        for text in self.retract_lines(wipe):
+            self.line(text)
         self.retracted = self.retract_len
+        self.last_path = None
         return self.retract_len / self.p.retraction.speed
+
+    def retract_lines(self, wipe: np.ndarray | None = None) -> list[str]:
+        """The G-code of one retraction by retraction.length: one E move, or with `wipe` ((k, 2)
+        XY points to move through, k ≥ 1) moves through them at the wipe feed rate with the E
+        retraction spread over them by length. Updates E, feed rate and (wiping) position."""
+        if wipe is None or len(wipe) == 0:
+            self.f = self.retract_f
+            return [f"G1 {self._e_word(-self.retract_len)} F{self.retract_f} ; retract"]
+        steps = np.hypot(*np.diff(np.vstack([[self.x, self.y], wipe]), axis=0).T)
+        share = np.round(self.retract_len * steps / steps.sum(), 5)
+        share[-1] = self.retract_len - share[:-1].sum()  # the shares add up to the retraction exactly
+        out = []
+        for k, ((x, y), de) in enumerate(zip(wipe.tolist(), share.tolist())):
+            text = f"G1 X{fmt_fixed(x, 3)} Y{fmt_fixed(y, 3)} {self._e_word(-de)}"
+            out.append(text + (f" F{self.wipe_f} ; wipe and retract" if k == 0 else ""))
+        self.f = self.wipe_f
+        self.x, self.y = float(wipe[-1, 0]), float(wipe[-1, 1])
+        return out
 
     def unretract(self) -> None:
         if self.retracted <= 0:
             return
-        self.line(f"G1 {self._e_word(self.retracted)} F{self.deretract_f} ; unretract")
-        self.f = self.deretract_f
+        for text in self.unretract_lines():
+            self.line(text)
         self.retracted = 0.0
+
+    def unretract_lines(self) -> list[str]:
+        """The G-code that undoes the retraction (E forward by what was retracted)."""
+        self.f = self.deretract_f
+        return [f"G1 {self._e_word(self.retracted)} F{self.deretract_f} ; unretract"]
+
+    def set_fan(self, percent: float) -> None:
+        """Set the part fan to `percent` (a line only when its PWM value changes)."""
+        pwm = int(round(255 * min(max(percent, 0.0), 100.0) / 100.0))
+        if pwm != self.fan_pwm:
+            self.line(fan_gcode(percent))
+            self.fan_pwm = pwm
 
     def move_z(self, z: float, comment: str = "") -> None:
         if self.z is not None and abs(z - self.z) < 5e-4:
@@ -615,6 +661,7 @@ class _Emitter:
         self.line(f"{self.travel_cmd} X{fmt_fixed(x, 3)} Y{fmt_fixed(y, 3)} F{self.travel_f}")
         self.f = self.travel_f
         self.x, self.y = x, y
+        self.last_path = None
 
     def extrude(self, pts: np.ndarray, seg: np.ndarray, epm: float, feed: int) -> None:
         """Extrusion moves along pts[1:], E from the segment lengths × epm, at feedrate `feed`."""
@@ -638,6 +685,24 @@ class _Emitter:
             self.write(("G1 X%.3f Y%.3f E%.5f\n" * (len(body) - 1)) % tuple(flat[3:]))
         self._add_block(body, feed, sets_feed)
         self.x, self.y = float(pts[-1, 0]), float(pts[-1, 1])
+        self.last_path = pts
+
+
+def wipe_points(path: np.ndarray, distance: float) -> np.ndarray:
+    """(k, 2) points `distance` mm back along `path` ((n, 2), printed from path[0] to path[-1]) from
+    its end, excluding the end itself, rounded as printed; fewer mm when the path is shorter."""
+    back = path[::-1]
+    seg = np.hypot(*np.diff(back, axis=0).T)
+    cum = np.cumsum(seg)
+    inner = back[1:][cum < distance - _XY_EPS]
+    if len(cum) == 0:
+        return np.zeros((0, 2))
+    j = int(np.searchsorted(cum, distance))
+    if j >= len(cum):
+        return inner
+    before = cum[j] - seg[j]
+    end = back[j] + (back[j + 1] - back[j]) * ((distance - before) / seg[j])
+    return _round_arr(np.vstack([inner, end[None, :]]), 3)
 
 
 def render_body(
@@ -683,7 +748,7 @@ def render_body(
             hi = np.maximum(hi, every.max(axis=0))
         layer_z.append(float(lay.z_top))
         layer_offsets.append(em.length)
-        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa)
+        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, _layer_travel(lay, offset, profile))
         layer_times.append(seconds)
         if was_slowed:
             slowed.append(li)
@@ -720,7 +785,7 @@ def render_body(
 
     # -- end -------------------------------------------------------------------------------------
     em.retract()
-    if em.fan_layer is not None and em.fan_layer < len(layer_z):
+    if em.fan_pwm:
         em.line("M107 ; disable fan")
     if prusa:
         em.line(";TYPE:Custom")
@@ -750,12 +815,68 @@ def render_body(
 
 
 def _prepare_row(lay: LayerPaths, li: int, offset: np.ndarray, profile: Profile) -> list[_PreparedPath]:
-    """The layer's printable paths in machine coordinates, with their speeds before slow-down."""
+    """The layer's printable paths in machine coordinates, with their speeds before slow-down and
+    perimeter loops cut short by the seam gap."""
     sp = profile.speeds
     row = _prepare_paths(lay.paths, offset)
+    gap = profile.print.seam_gap / 100.0 * profile.printer.nozzle_diameter
     for pp in row:
         pp.speed = sp.first_layer if li == 0 else sp[SPEED_KEYS[pp.kind]]
+        if gap > 0 and pp.closed and pp.kind in _SEAM_GAP_KINDS:
+            _cut_seam_gap(pp, gap)
     return row
+
+
+def _cut_seam_gap(pp: _PreparedPath, gap: float) -> None:
+    """End loop `pp` `gap` mm before its start (PrusaSlicer's seam_gap): the last points within
+    `gap` of the end are dropped and a point at that distance (rounded as printed) ends the loop.
+    Loops shorter than 4 gaps are left whole."""
+    if pp.length < 4.0 * gap:
+        return
+    cum = np.cumsum(pp.seg)  # cum[j]: arc length at pts[j + 1]
+    stop = pp.length - gap
+    j = int(np.searchsorted(cum, stop))  # the segment pts[j] -> pts[j + 1] holds the cut
+    before = cum[j] - pp.seg[j]
+    cut = pp.pts[j] + (pp.pts[j + 1] - pp.pts[j]) * ((stop - before) / pp.seg[j])
+    cut = _round_arr(cut, 3)
+    pts = np.vstack([pp.pts[: j + 1], cut[None, :]])
+    if np.all(np.abs(pts[-1] - pts[-2]) <= _XY_EPS):
+        pts = pts[:-1]
+    pp.pts = pts
+    pp.seg = np.hypot(*np.diff(pts, axis=0).T)
+    pp.length = float(pp.seg.sum())
+
+
+def layer_fan_speed(layer_time: float, cooling) -> float:
+    """Fan %, by the layer's time at full speed (PrusaSlicer CoolingBuffer): cooling.fan_speed (the
+    maximum) below min_layer_time, min_fan_speed from fan_below_layer_time on, linear in between."""
+    top = cooling.fan_speed
+    least = min(cooling.min_fan_speed, top)
+    slow, below = cooling.min_layer_time, cooling.fan_below_layer_time
+    if layer_time < slow:
+        return top
+    if layer_time < below:
+        f = (layer_time - slow) / (below - slow)
+        return least * f + top * (1.0 - f)
+    return least
+
+
+def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile) -> LayerTravel:
+    """The travel planner of a layer: its islands (LayerPaths.boundaries; none: every travel is taken
+    as leaving the part) when retraction.combing is on."""
+    islands = islands_of(getattr(lay, "boundaries", None)) if profile.retraction.combing else []
+    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width))
+
+
+def needs_retraction(travel: Travel, retraction) -> bool:
+    """Retract before `travel`? Not when it is no longer than retraction.min_travel; with combing,
+    only when it leaves the part or is longer than combing_max_distance (> 0)."""
+    r = retraction
+    if r.length <= 0 or travel.length <= r.min_travel:
+        return False
+    if travel.leaves_part or not r.combing:
+        return True
+    return r.combing_max_distance > 0 and travel.length > r.combing_max_distance
 
 
 def _check_bounds(lo: np.ndarray, hi: np.ndarray, z_max: float, p) -> None:
@@ -809,8 +930,9 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
 
 
 def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath], profile: Profile,
-                prusa: bool) -> tuple[float, bool]:
-    """Write layer `li`: its comments, temperature/fan changes and paths with travels and retractions.
+                prusa: bool, planner: LayerTravel) -> tuple[float, bool]:
+    """Write layer `li`: its comments, temperature/fan changes and paths with travels (planned by
+    `planner`: combed inside the part where it can) and retractions.
 
     Returns (the simple time model of the layer, s; whether the minimum layer time slowed it).
     """
@@ -823,17 +945,27 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     # simple time model of the layer, then the minimum-layer-time slow-down
     cur = None if em.x is None else np.array([em.x, em.y])
     fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
-    travels = []
-    for pp in row:
+    travels = []  # (planned travel or None for no move, retract?, hop mm) per path
+    ends = np.array([p for pp in row for p in (pp.pts[0], pp.pts[-1])]).reshape(-1, 2)
+    where = planner.island_of(np.vstack([ends, [cur]]) if cur is not None else ends).tolist()  # (2 per path, then cur)
+    cur_island = where[-1] if cur is not None else -1
+    for k, pp in enumerate(row):
         d = 0.0 if cur is None else float(np.hypot(*(pp.pts[0] - cur)))
-        retracting = d > r.min_travel and r.length > 0
-        travels.append((d, retracting))
-        fixed += d / sp.travel + (retract_time + 2 * r.z_hop / sp.z if retracting else 0.0)
+        if cur is None or d <= _XY_EPS:
+            travels.append((None if cur is not None else Travel(pp.pts[:1].repeat(2, axis=0), True, 0.0), False, 0.0))
+        else:
+            plan = planner.plan(cur, pp.pts[0], cur_island, where[2 * k])
+            retracting = needs_retraction(plan, r)
+            hop = r.z_hop if retracting and (plan.leaves_part or not r.z_hop_only_when_leaving) else 0.0
+            travels.append((plan, retracting, hop))
+            fixed += plan.length / sp.travel + (retract_time + 2 * hop / sp.z if retracting else 0.0)
         cur = pp.pts[-1]
+        cur_island = where[2 * k + 1]
     if r.retract_on_layer_change and r.length > 0:
         fixed += retract_time
     lengths = np.array([pp.length for pp in row])
     speeds = np.array([pp.speed for pp in row])
+    full_speed_s = fixed + (float(np.sum(lengths / speeds)) if len(row) else 0.0)
     speeds, was_slowed = _slowdown(lengths, speeds, fixed, cool.min_layer_time, cool.min_print_speed)
     seconds = fixed + (float(np.sum(lengths / speeds)) if len(row) else 0.0)
 
@@ -853,24 +985,25 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if mat.bed_temperature != mat.first_layer_bed_temperature:
             for line in bed_temperature_gcode(profile, mat.bed_temperature, wait=False):
                 em.line(line)
-    if em.fan_layer is not None and li == em.fan_layer:
-        em.line(fan_gcode(cool.fan_speed))
+    fan_on = em.fan_layer is not None and li >= em.fan_layer
+    layer_fan = layer_fan_speed(full_speed_s, cool) if fan_on else 0.0
+    em.set_fan(layer_fan)
     if not row:
         em.move_z(z)
     last_type = last_width = None
     epm: dict[float, float] = {}  # filament mm per path mm, by width (the layer's height is one)
-    for pp, speed, (d, retracting) in zip(row, speeds, travels):
-        start_xy = pp.pts[0]
-        hop = 0.0
-        if em.x is None or d > _XY_EPS:
+    for pp, speed, (plan, retracting, hop) in zip(row, speeds, travels):
+        if plan is not None:
             if retracting:
                 em.retract()
-                hop = r.z_hop
             # the layer's own Z move happens here, before the first travel (lifted when hopping)
             em.move_z(z + hop, "lift Z" if hop > 0 else "")
-            em.travel(float(start_xy[0]), float(start_xy[1]))
+            for x, y in plan.points[1:].tolist():
+                em.travel(x, y)
         em.move_z(z, "restore layer Z" if hop > 0 else "")
         em.unretract()
+        if fan_on:
+            em.set_fan(cool.bridge_fan_speed if pp.kind == "bridge_infill" else layer_fan)
         if types[pp.kind] != last_type:
             em.line(f";TYPE:{types[pp.kind]}")
             last_type = types[pp.kind]

@@ -321,7 +321,9 @@ def test_read_prusaslicer_ini_maps_onto_the_schema(tmp_path):
         "min_travel": 1.0,
         "retract_on_layer_change": True,
     }
-    assert m["cooling"] == {"fan_speed": 30.0, "disable_fan_first_layers": 3, "min_layer_time": 20.0, "min_print_speed": 15.0}
+    # fan_always_on: min_fan_speed between long layers, max_fan_speed at the slow-down layer time
+    assert m["cooling"] == {"fan_speed": 50.0, "min_fan_speed": 30.0, "disable_fan_first_layers": 3, "min_layer_time": 20.0,
+                            "min_print_speed": 15.0}
     p = m["print"]
     assert p["perimeters"] == 3 and p["infill_density"] == 20.0 and p["infill_pattern"] == "gyroid"
     assert p["infill_angle"] == 30.0

@@ -160,7 +160,7 @@ def test_absolute_e_resets_at_each_layer_change():
 
 
 def test_closed_paths_return_to_their_first_point_and_open_ones_do_not():
-    prof = profile("prusa_mk3s", "pla", "retraction.length=0")
+    prof = profile("prusa_mk3s", "pla", "retraction.length=0", "print.seam_gap=0")
     layers = [LayerPaths(0, 0.2, 0.2, [Path("external_perimeter", SQUARE, True, 0.45), Path("solid_infill", SQUARE + 30, False, 0.45)])]
     moves, _ = simulate(body_only(write_gcode(layers, prof, OFFSET)))
     ext = [m for m in moves if m["de"] > 0 and m["type"] == "External perimeter"]
