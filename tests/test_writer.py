@@ -173,7 +173,8 @@ def test_closed_paths_return_to_their_first_point_and_open_ones_do_not():
 
 
 def test_retraction_only_on_long_travels():
-    prof = profile("prusa_mk3s", "pla", "retraction.z_hop=0", "retraction.retract_on_layer_change=false", "retraction.min_travel=2")
+    prof = profile("prusa_mk3s", "pla", "retraction.z_hop=0", "retraction.retract_on_layer_change=false", "retraction.min_travel=2",
+                   "retraction.wipe=false")
     short = Path("perimeter", SQUARE * 0.5 + [1.0, 0.0], True, 0.45)  # starts 1 mm from the end of the first
     far = Path("perimeter", SQUARE + [60.0, 0.0], True, 0.45)  # starts 60 mm away
     layers = [LayerPaths(0, 0.2, 0.2, [Path("perimeter", SQUARE, True, 0.45), short, far])]
@@ -189,7 +190,7 @@ def test_retraction_only_on_long_travels():
 
 
 def test_retract_on_layer_change_and_z_hop():
-    prof = profile("prusa_mk3s", "pla", "retraction.z_hop=0.4")
+    prof = profile("prusa_mk3s", "pla", "retraction.z_hop=0.4", "retraction.wipe=false")
     layers = square_layers([0.2, 0.4])
     layers[1] = LayerPaths(1, 0.4, 0.2, [Path("perimeter", SQUARE + 50, True, 0.45)])
     text = body_only(write_gcode(layers, prof, OFFSET))
