@@ -23,8 +23,6 @@ from shapely.geometry import LineString, Polygon
 from shapely.ops import nearest_points
 from shapely.geometry.base import BaseGeometry
 
-#: straightened travel pieces stay this far inside the island, mm (its walls are not touched)
-MARGIN = 0.1
 #: shrunk boundaries are simplified to this tolerance, mm (fewer vertices to walk)
 SIMPLIFY = 0.05
 _EPS = 1e-9
@@ -81,13 +79,16 @@ class LayerTravel:
     Args:
         islands: the layer's islands (shapely polygons, part frame, mm).
         offset: (2,) the bed offset added to part coordinates to give machine XY.
-        inset: how far inside its walls a combed travel runs, mm (PrusaSlicer: 1.5 × perimeter spacing).
+        inset: how far inside its walls a combed travel walks, mm (PrusaSlicer: 1.5 × perimeter spacing).
+        margin: how far inside its walls the straightened pieces stay, mm (default: inset / 1.5, one
+            extrusion width).
     """
 
-    def __init__(self, islands: list[Polygon], offset: np.ndarray, inset: float):
+    def __init__(self, islands: list[Polygon], offset: np.ndarray, inset: float, margin: float | None = None):
         off = np.asarray(offset, dtype=np.float64).reshape(2)
         self.islands = [shapely.transform(g, lambda c: c + off) for g in islands]
         self.inset = float(inset)
+        self.margin = self.inset / 1.5 if margin is None else float(margin)
         for g in self.islands:
             shapely.prepare(g)
         self.tree = shapely.STRtree(self.islands) if self.islands else None
@@ -108,9 +109,10 @@ class LayerTravel:
         return found
 
     def _core_of(self, k: int) -> BaseGeometry:
-        """Island k shrunk by MARGIN (prepared): where straight travel pieces may run."""
+        """Island k shrunk by `margin` (prepared): where straight travel pieces may run (off the
+        outer perimeter's bead)."""
         if k not in self._core:
-            core = self.islands[k].buffer(-MARGIN, quad_segs=4)
+            core = self.islands[k].buffer(-self.margin, quad_segs=4)
             shapely.prepare(core)
             self._core[k] = core
         return self._core[k]
