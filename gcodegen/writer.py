@@ -28,7 +28,7 @@ import numpy as np
 from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
-from gcodegen.travel import LayerTravel, Travel, combing_inset, islands_of
+from gcodegen.travel import LayerTravel, Travel, TravelCache, combing_inset, islands_of
 from holeopt.errors import UserError
 
 COMMENT_STYLES = ("prusaslicer", "cura")
@@ -732,6 +732,7 @@ def render_body(
     # -- layers first, into their own emitter: the preamble needs the print's bounds and layer
     # count, and leaves the machine state as a fresh emitter has it (nothing moved, E = 0) -------
     em = _Emitter(profile)
+    travel_cache = TravelCache()
     lo = np.full(2, np.inf)
     hi = np.full(2, -np.inf)
     layer_z: list[float] = []
@@ -748,7 +749,7 @@ def render_body(
             hi = np.maximum(hi, every.max(axis=0))
         layer_z.append(float(lay.z_top))
         layer_offsets.append(em.length)
-        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, _layer_travel(lay, offset, profile))
+        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, _layer_travel(lay, offset, profile, travel_cache))
         layer_times.append(seconds)
         if was_slowed:
             slowed.append(li)
@@ -861,11 +862,11 @@ def layer_fan_speed(layer_time: float, cooling) -> float:
     return least
 
 
-def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile) -> LayerTravel:
+def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile, cache: TravelCache) -> LayerTravel:
     """The travel planner of a layer: its islands (LayerPaths.boundaries; none: every travel is taken
     as leaving the part) when retraction.combing is on."""
     islands = islands_of(getattr(lay, "boundaries", None)) if profile.retraction.combing else []
-    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width))
+    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache)
 
 
 def needs_retraction(travel: Travel, retraction) -> bool:
@@ -946,21 +947,23 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     cur = None if em.x is None else np.array([em.x, em.y])
     fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
     travels = []  # (planned travel or None for no move, retract?, hop mm) per path
-    ends = np.array([p for pp in row for p in (pp.pts[0], pp.pts[-1])]).reshape(-1, 2)
-    where = planner.island_of(np.vstack([ends, [cur]]) if cur is not None else ends).tolist()  # (2 per path, then cur)
-    cur_island = where[-1] if cur is not None else -1
+    if row:
+        starts = np.array([pp.pts[0] for pp in row])
+        ends = np.array([pp.pts[-1] for pp in row[:-1]]).reshape(-1, 2)
+        froms = np.vstack([[cur if cur is not None else starts[0]], ends])  # where each path's travel starts
+        moving = np.any(np.abs(starts - froms) > _XY_EPS, axis=1)
+        plans = iter(planner.plan_all(froms[moving], starts[moving]))
     for k, pp in enumerate(row):
-        d = 0.0 if cur is None else float(np.hypot(*(pp.pts[0] - cur)))
-        if cur is None or d <= _XY_EPS:
-            travels.append((None if cur is not None else Travel(pp.pts[:1].repeat(2, axis=0), True, 0.0), False, 0.0))
+        if k == 0 and cur is None:  # the print's first move
+            travels.append((Travel(pp.pts[:1].repeat(2, axis=0), True, 0.0), False, 0.0))
+        elif not moving[k]:
+            travels.append((None, False, 0.0))
         else:
-            plan = planner.plan(cur, pp.pts[0], cur_island, where[2 * k])
+            plan = next(plans)
             retracting = needs_retraction(plan, r)
             hop = r.z_hop if retracting and (plan.leaves_part or not r.z_hop_only_when_leaving) else 0.0
             travels.append((plan, retracting, hop))
             fixed += plan.length / sp.travel + (retract_time + 2 * hop / sp.z if retracting else 0.0)
-        cur = pp.pts[-1]
-        cur_island = where[2 * k + 1]
     if r.retract_on_layer_change and r.length > 0:
         fixed += retract_time
     lengths = np.array([pp.length for pp in row])

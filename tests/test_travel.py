@@ -209,3 +209,16 @@ def test_combing_cuts_wall_crossings_and_retractions_on_a_plate_with_holes(tmp_p
     assert on.wall_crossings < 0.5 * off.wall_crossings
     assert on.retractions < 0.5 * off.retractions
     assert on.open_air_mm < 0.5 * off.open_air_mm
+
+
+def test_the_estimate_reads_wipe_moves_from_the_writers_blocks_as_from_the_text():
+    from gcodegen.estimate import estimate_gcode
+    from gcodegen.writer import render_body
+
+    prof = profile("retraction.wipe=true", "retraction.retract_on_layer_change=true")
+    layers = _two_sides_layer(None) + [LayerPaths(1, 0.4, 0.2, _two_sides_layer(None)[0].paths)]
+    body = render_body(layers, prof, OFFSET)
+    from_items = estimate_gcode(body.items, prof.limits, prof.printer.flavor)
+    from_text = estimate_gcode(body.text, prof.limits, prof.printer.flavor)
+    assert from_items.per_kind.get("wipe", 0.0) > 0.0
+    assert from_items.total_s == pytest.approx(from_text.total_s, rel=1e-9)
