@@ -218,9 +218,11 @@ def _comb_path(island: _Island, a: np.ndarray, b: np.ndarray) -> np.ndarray | No
     a_in = _onto(piece, a)
     b_in = _onto(piece, b)
     walk = _walk(piece, rings, a_in, b_in)
-    path = np.vstack([a, a_in, walk, b_in, b])
+    middle = np.vstack([a_in, walk, b_in])  # a -> a_in and b_in -> b stay as they are (a, b: often on the outer bead)
+    keep = np.r_[True, np.any(np.abs(np.diff(middle, axis=0)) > 1e-6, axis=1)]
+    path = np.vstack([a, _straighten(middle[keep], island.core), b])
     keep = np.r_[True, np.any(np.abs(np.diff(path, axis=0)) > 1e-6, axis=1)]
-    path = _straighten(path[keep], island.core)
+    path = path[keep]
     if not island.polygon.covers(LineString(path)):
         return None
     return path
