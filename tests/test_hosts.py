@@ -276,10 +276,11 @@ def test_firmware_retraction_writes_g10_g11_instead_of_e_moves():
     plain = write_gcode(layers, load_profile("prusa_mk3s", "pla"), OFFSET)
     fw = write_gcode(layers, load_profile("prusa_mk3s", "pla", ["printer.firmware_retraction=true"]), OFFSET)
     assert not re.search(r"^G1 E-[\d.]+ F\d+ ; retract$", fw, re.M) and "; unretract" in fw
-    assert len(re.findall(r"^G10 ; retract$", fw, re.M)) == len(re.findall(r"^G1 E-[\d.]+ F\d+ ; retract$", plain, re.M))
+    # one G10 for each retraction of the plain file, which wipes while it retracts (MK3S profile)
+    assert len(re.findall(r"^G10 ; retract$", fw, re.M)) == len(re.findall(r"^G1 .*; (wipe and )?retract$", plain, re.M))
     assert len(re.findall(r"^G11 ; unretract$", fw, re.M)) == len(re.findall(r"^G1 E[\d.]+ F\d+ ; unretract$", plain, re.M))
     # the extrusions are the same (absolute E too: G10/G11 leave the E axis alone)
-    absolute = ["printer.relative_e=false"]
+    absolute = ["printer.relative_e=false", "retraction.wipe=false"]  # wipe moves carry E of their own
     a = write_gcode(layers, load_profile("prusa_mk3s", "pla", absolute), OFFSET)
     b = write_gcode(layers, load_profile("prusa_mk3s", "pla", absolute + ["printer.firmware_retraction=true"]), OFFSET)
     assert re.findall(r"^G1 X.* E([\d.]+)", a, re.M)[-1] == re.findall(r"^G1 X.* E([\d.]+)", b, re.M)[-1]
