@@ -302,6 +302,7 @@ UM_CHECK = r"""
 import json, math, sys, os
 import numpy as np
 sys.path.insert(0, sys.argv[1])
+sys.path.append(os.path.dirname(os.path.dirname(os.path.abspath(sys.argv[1]))))  # the source tree's flavour table
 import StlToGcodeHoles.geometry as g
 import StlToGcodeHoles.StlToGcodeHolesPlugin as plugin_module   # imports under real Uranium
 from UM.Math.Quaternion import Quaternion
