@@ -112,6 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--slicers", default=",".join(SLICERS))
     ap.add_argument("--layer-step", type=int, default=5, help="compare every n-th layer (1: all)")
     ap.add_argument("--keep", help="folder to keep the G-code files in")
+    ap.add_argument("--no-slice", action="store_true", help="measure the G-code already in --keep")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
     names = [n for n in args.parts.split(",") if n]
@@ -131,7 +132,7 @@ def main(argv=None) -> int:
                 continue
             for slicer in slicers:
                 out = os.path.join(folder, f"{name}.{slicer}.gcode")
-                wall = slice_part(slicer, stl, out, work)
+                wall = float("nan") if args.no_slice else slice_part(slicer, stl, out, work)
                 r = evaluate(out, stl, top=TOP_LAYERS * LAYER, bottom=BOTTOM_LAYERS * LAYER, layer_step=args.layer_step)
                 r.pop("per_layer")
                 r["slice_s"] = wall

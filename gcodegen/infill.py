@@ -33,6 +33,8 @@ from shapely.geometry.base import BaseGeometry
 GYROID_LENGTH_PER_AREA = 0.39137
 #: clipped pieces shorter than this are dropped as numerical dust, mm
 MIN_LINE_LENGTH = 1e-6
+#: a bridge line's end within this of the layer below is anchored, mm
+ANCHOR_TOLERANCE = 0.01
 
 
 def _as_region(region: BaseGeometry) -> BaseGeometry | None:
@@ -131,7 +133,7 @@ class ScanLines:
     rings: _Rings
 
 
-def scan_lines(region: BaseGeometry, angle: float, pitch: float) -> ScanLines:
+def scan_lines(region: BaseGeometry, angle: float, pitch: float, rings: _Rings | None = None) -> ScanLines:
     """Lines at `angle` (radians, from +x) on the global lattice `k · pitch`, clipped to `region`.
 
     A scanline pass over all ring edges at once: in the frame where the lines are horizontal, each
@@ -139,7 +141,7 @@ def scan_lines(region: BaseGeometry, angle: float, pitch: float) -> ScanLines:
     (line, x) pair up inside / outside (even-odd, exact for valid polygons with holes). Each
     crossing keeps its edge, so a segment end knows its ring and arc position without a search.
     """
-    rings = _Rings(region)
+    rings = _Rings(region) if rings is None else rings  # (several angles over one region share them)
     rot = _rotation(angle)
     edges = rings.edges @ rot  # row-vector form of rot.T @ p, per endpoint
     empty = ScanLines(np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64),
@@ -297,6 +299,93 @@ class Rectilinear:
         if self.connect:
             return connect_zigzag(scan, region, spacing)
         return list(scan.segments)
+
+
+@dataclass(frozen=True)
+class Monotonic:
+    """Rectilinear lines printed in order across the surface (PrusaSlicer's monotonic fill): every
+    line after the one beside it, so no line is laid against an edge already printed on its other
+    side and the surface shows one sweep. Lines are sorted by lattice index, then along their line,
+    run alternately forwards and backwards, and joined where the straight link to the next one is at
+    most two pitches long and stays inside the region. The order of the returned lines is the print
+    order (the caller may reverse the whole sequence, never reorder it).
+
+    Attributes:
+        angle: line direction on even layers, degrees from +x.
+        alternate: turn the lines by 90° on odd layer indices.
+    """
+
+    angle: float = 45.0
+    alternate: bool = True
+    ordered: ClassVar[bool] = True
+
+    def fill(self, region: BaseGeometry, layer_index: int, z: float, spacing: float) -> list[np.ndarray]:
+        region = _as_region(region)
+        if region is None or spacing <= 0:
+            return []
+        angle = self.angle + (90.0 if self.alternate and layer_index % 2 else 0.0)
+        scan = scan_lines(region, math.radians(angle), spacing)
+        if len(scan.segments) == 0:
+            return []
+        segments = scan.segments
+        direction = segments[0, 1] - segments[0, 0]
+        order = np.lexsort((segments[:, 0] @ direction, scan.lattice))
+        segments = segments[order].copy()
+        flip = np.arange(len(segments)) % 2 == 1
+        segments[flip] = segments[flip, ::-1]
+        gaps = segments[1:, 0] - segments[:-1, 1]
+        near = (np.hypot(*gaps.T) <= 2.0 * spacing) & (np.diff(scan.lattice[order]) == 1)
+        linked = np.zeros(len(segments) - 1, dtype=bool)
+        if near.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tolerant = region.buffer(1e-6, join_style="mitre")
+            shapely.prepare(tolerant)
+            candidates = np.flatnonzero(near)
+            links = shapely.linestrings(np.stack([segments[candidates, 1], segments[candidates + 1, 0]], axis=1))
+            linked[candidates] = shapely.covers(tolerant, links)
+        breaks = np.flatnonzero(~linked) + 1
+        return [piece.reshape(-1, 2) for piece in np.split(segments, breaks)]
+
+
+def bridge_angle(region: BaseGeometry, anchors: BaseGeometry, spacing: float, step: float = 5.0) -> float:
+    """The direction (degrees, 0–180) of bridge lines over `region` anchored in `anchors` (the layer
+    below), as PrusaSlicer's BridgeDetector: lines at every 3 · `step` degrees, then at every `step`
+    around the best of those, clipped to the region; a line is anchored when both its ends lie in
+    `anchors`. The angle with the largest anchored share of its line length wins; of those within
+    2 % of it, the one with the shortest mean anchored line (across the span, not along it). Ties:
+    the smaller angle."""
+    region = _as_region(region)
+    if region is None or anchors is None or anchors.is_empty:
+        return 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        grown = anchors.buffer(ANCHOR_TOLERANCE)
+    shapely.prepare(grown)
+    rings = _Rings(region)
+
+    def score(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        share, mean = np.zeros(len(angles)), np.full(len(angles), np.inf)
+        for k, angle in enumerate(angles):
+            segments = scan_lines(region, math.radians(angle), spacing, rings).segments
+            if len(segments) == 0:
+                continue
+            length = np.hypot(*(segments[:, 1] - segments[:, 0]).T)
+            ends = segments.reshape(-1, 2)
+            held = shapely.contains_xy(grown, ends[:, 0], ends[:, 1]).reshape(-1, 2).all(axis=1)
+            share[k] = length[held].sum() / length.sum()
+            if held.any():
+                mean[k] = length[held].mean()
+        return share, mean
+
+    def best(angles, share, mean) -> float:
+        good = share >= share.max() - 0.02
+        if not np.isfinite(mean[good]).any():
+            return float(angles[int(np.argmax(share))])
+        return float(angles[np.flatnonzero(good)[np.argmin(mean[good])]])
+
+    coarse = np.arange(0.0, 180.0, 3.0 * step)  # then the best one's neighbourhood at `step`
+    first = best(coarse, *score(coarse))
+    fine = np.sort(np.mod(first + step * np.array([-2.0, -1.0, 0.0, 1.0, 2.0]), 180.0))
+    return best(fine, *score(fine))
 
 
 @dataclass(frozen=True)

@@ -89,6 +89,11 @@ def region_params(profile: Profile) -> RegionParams:
         brim_width=float(pr.brim_width),
         support_spacing=support_spacing(float(pr.extrusion_width), float(pr.support_density)),
         support_xy_distance=float(pr.support_xy_gap),
+        gap_fill=bool(pr.gap_fill),
+        thin_walls=bool(pr.thin_walls),
+        gap_fill_min_width=float(pr.gap_fill_min_width),
+        bridge_flow_ratio=float(pr.bridge_flow_ratio),
+        top_bottom_pattern=str(pr.top_bottom_pattern),
     )
 
 

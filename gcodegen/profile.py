@@ -120,6 +120,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "support": ("float", 50.0, SPEED),
         "skirt": ("float", 30.0, SPEED),
         "bridge": ("float", 25.0, SPEED),
+        "gap_fill": ("float", 40.0, SPEED),
+        "overhang_perimeter": ("float", 15.0, SPEED),
         "travel": ("float", 150.0, SPEED),
         "first_layer": ("float", 20.0, SPEED),
         "z": ("float", 10.0, SPEED),
@@ -134,6 +136,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
     },
     "cooling": {
         "fan_speed": ("float", 100.0, "0..100"),
+        "bridge_fan_speed": ("float", 100.0, "0..100"),
         "disable_fan_first_layers": ("int", 1, Range(0, 100_000)),
         "min_layer_time": ("float", 8.0, ">=0"),
         "min_print_speed": ("float", 10.0, SPEED),
@@ -146,6 +149,11 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "infill_pattern": ("str", "rectilinear", None),
         "infill_angle": ("float", 45.0, None),
         "external_perimeters_first": ("bool", False, None),
+        "gap_fill": ("bool", True, None),
+        "thin_walls": ("bool", True, None),
+        "gap_fill_min_width": ("float", 0.15, Range(0.0, 6.0, "mm")),
+        "bridge_flow_ratio": ("float", 1.0, Range(0.1, 2.0)),
+        "top_bottom_pattern": ("str", "monotonic", None),
         "seam": ("str", "aligned", None),
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
         "first_layer_width": ("float", 0.5, Range(0.05, 6.0, "mm")),
@@ -880,6 +888,8 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(S, "skirt", num("support_material_speed"))  # PrusaSlicer prints skirt/brim at the support speed
     if has("bridge_speed"):
         put(S, "bridge", num("bridge_speed"))
+    if has("gap_fill_speed"):
+        put(S, "gap_fill", num("gap_fill_speed"))
     if has("travel_speed"):
         put(S, "travel", num("travel_speed"))
     if has("travel_speed_z") and num("travel_speed_z") > 0:

@@ -70,7 +70,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
-from gcodegen.infill import PATTERNS, Rectilinear, make_pattern
+from gcodegen.infill import PATTERNS, Monotonic, Rectilinear, bridge_angle, make_pattern
 from gcodegen.parallel import imap_chunks, layer_chunks, resolve_jobs
 from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons, signed_area
 from gcodegen.toolpath import LayerPaths, Path
@@ -90,6 +90,16 @@ ARC_TOLERANCE = 1e-3
 #: tolerance and tighter than PrusaSlicer's gcode_resolution (12.5 µm) and Cura's
 #: meshfix_maximum_deviation (25 µm); it halved x-end-idler's G-code lines and cut its time by a quarter.
 CLEAN_DISTANCE = 5e-3
+#: bridge lines are the bead diameter plus this apart (PrusaSlicer's BRIDGE_EXTRA_SPACING), mm
+BRIDGE_EXTRA_SPACING = 0.05
+#: bridges over air reach this far into the surrounding skin, so their lines end on the layer below, mm
+BRIDGE_ANCHOR = 1.0
+#: the boundary of a gap is sampled this densely for its Voronoi skeleton, mm
+SKELETON_STEP = 0.05
+#: chord tolerance of the offsets that find the gaps, mm
+GAP_ARC_TOLERANCE = 0.005
+#: gap fill and thin walls are at most this many nozzle diameters wide
+GAP_MAX_NOZZLES = 2.0
 #: infill polyline steps shorter than this are merged, mm
 MIN_STEP = 1e-4
 #: mitre limit (multiples of the offset) for the grow step of an inset and for outward offsets
@@ -98,7 +108,9 @@ MITER_LIMIT = 4.0
 CORNER_ANGLE = math.radians(30.0)
 
 SEAMS = ("aligned", "nearest", "rear")
-INFILL_ORDER = ("internal_infill", "solid_infill", "bridge_infill", "top_solid_infill")
+#: after an island's loops, its paths of these kinds in this order
+INFILL_ORDER = ("thin_wall", "gap_fill", "internal_infill", "solid_infill", "internal_bridge_infill", "bridge_infill",
+                "top_solid_infill")
 
 
 @dataclass(frozen=True)
@@ -134,6 +146,12 @@ class RegionParams:
         support_angle: 0°, support line direction.
         support_xy_distance: 0.6 mm gap kept between supports and the part.
         connect_infill: True joins rectilinear lines into zig-zags where the link stays inside.
+        gap_fill: fill what the perimeters and the infill leave empty with variable-width beads.
+        thin_walls: likewise where the part is too thin for its external perimeter.
+        gap_fill_min_width: 0.15 mm, gaps narrower than this stay empty.
+        bridge_flow_ratio: 1.0, bridges are round beads of diameter nozzle · sqrt(ratio).
+        top_bottom_pattern: "monotonic" (lines printed in order across the surface) | "rectilinear"
+            (zig-zags) for top skins and the bottom of the part.
     """
 
     nozzle_diameter: float = 0.4
@@ -161,6 +179,11 @@ class RegionParams:
     support_angle: float = 0.0
     support_xy_distance: float = 0.6
     connect_infill: bool = True
+    gap_fill: bool = True
+    thin_walls: bool = True
+    gap_fill_min_width: float = 0.15
+    bridge_flow_ratio: float = 1.0
+    top_bottom_pattern: str = "monotonic"
 
     def __post_init__(self) -> None:
         for name in ("nozzle_diameter", "extrusion_width", "external_perimeter_width", "first_layer_width",
@@ -329,6 +352,7 @@ class _Shell:
     loops: list[list[np.ndarray]]  # per depth (0 = external), closed rings
     infill_area: MultiPolygon  # where infill centrelines may go
     widths: tuple[float, float, float, float]  # external, perimeter, solid, sparse
+    beads: list  # gap fill and thin walls (_Bead)
 
 
 def _layer_widths(params: RegionParams, index: int) -> tuple[float, float, float, float]:
@@ -338,13 +362,15 @@ def _layer_widths(params: RegionParams, index: int) -> tuple[float, float, float
     return params.external_perimeter_width, params.extrusion_width, params.solid_infill_width, params.extrusion_width
 
 
-def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams) -> _Shell:
+def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams, beads: bool = True) -> _Shell:
+    """The perimeter loops, infill area and (when `beads`) gap fill and thin walls of one layer."""
     widths = _layer_widths(params, index)
     ext_w, per_w, solid_w, _ = widths
     ext_sp = bead_spacing(ext_w, height, params.perimeter_overlap)
     per_sp = bead_spacing(per_w, height, params.perimeter_overlap)
     loops: list[list[np.ndarray]] = []
     region = _geom_paths(outline)  # clipper paths of the current perimeter's centreline region
+    regions, region_widths = [], []
     last_spacing = 0.0
     for depth in range(params.perimeters):
         if depth == 0:
@@ -357,6 +383,8 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
         if not inner:
             break
         region = inner
+        regions.append(region)
+        region_widths.append(bead)
         loops.append(_path_rings(region))
         last_spacing = ext_sp if depth == 0 else per_sp
     if loops:  # `region` is the innermost perimeter's centreline region
@@ -366,7 +394,142 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
         infill_area = inset(outline, solid_w / 2.0, 0.0)
     else:
         infill_area = MultiPolygon()
-    return _Shell(loops=loops, infill_area=_drop_small(infill_area, params.min_area), widths=widths)
+    infill_area = _drop_small(infill_area, params.min_area)
+    found = []
+    if beads and (params.gap_fill or params.thin_walls):
+        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), height, params)
+    return _Shell(loops=loops, infill_area=infill_area, widths=widths, beads=found)
+
+
+# ----------------------------------------------------------------------------- gap fill and thin walls
+
+
+@dataclass
+class _Bead:
+    """A variable-width open path: kind ("gap_fill" | "thin_wall"), points (N, 2) mm, widths (N,) mm."""
+
+    kind: str
+    points: np.ndarray
+    widths: np.ndarray
+
+
+def _rough_offset(paths: list, delta: float) -> list:
+    """Round-joined offset of clipper paths by `delta` mm at GAP_ARC_TOLERANCE, uncleaned: for finding
+    gaps, where a hundredth of a millimetre does not matter and the fine arcs would cost 3x."""
+    if not paths:
+        return []
+    offsetter = pyclipper.PyclipperOffset(MITER_LIMIT, GAP_ARC_TOLERANCE * CLIPPER_SCALE)
+    offsetter.AddPaths(paths, pyclipper.JT_ROUND, pyclipper.ET_CLOSEDPOLYGON)
+    return offsetter.Execute(delta * CLIPPER_SCALE)
+
+
+def _footprint_paths(shell_regions: list[list], widths: list[float], infill_area: MultiPolygon, infill_width: float) -> list:
+    """Clipper paths of the area the perimeter loops and the infill cover: per depth its centreline
+    region grown by w/2 minus the region shrunk by w/2 (the loop's bead), and the infill area grown
+    by the infill's half width."""
+    covered: list = []
+    for region, w in zip(shell_regions, widths):
+        outer = _rough_offset(region, w / 2.0)
+        inner = _rough_offset(region, -w / 2.0)
+        covered.extend(_clip(outer, inner, pyclipper.CT_DIFFERENCE) if inner else outer)
+    if not infill_area.is_empty:
+        covered.extend(_rough_offset(_geom_paths(infill_area), infill_width / 2.0))
+    return covered
+
+
+def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The finite edges of the Voronoi diagram of `points` (n, 2), from their Delaunay triangulation
+    (GEOS): each edge shared by two triangles gives the segment between their circumcentres.
+
+    Returns (edges (E, 2, 2) mm, radius (E, 2) the circumradius at each end, i.e. its distance to the
+    nearest of `points`). Whole-array numpy; shapely's own voronoi_polygons(only_edges=True) is ten
+    times slower on the same points."""
+    empty = np.zeros((0, 2, 2)), np.zeros((0, 2))
+    if len(points) < 3:
+        return empty
+    triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
+    if len(triangles) < 2:
+        return empty
+    corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]  # rings repeat their first point
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    ab, ac = b - a, c - a
+    den = 2.0 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
+    ok = np.abs(den) > 1e-18
+    ab2, ac2 = (ab**2).sum(axis=1), (ac**2).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (ac[:, 1] * ab2 - ab[:, 1] * ac2) / den
+        uy = (ab[:, 0] * ac2 - ac[:, 0] * ab2) / den
+    centre = a + np.column_stack([ux, uy])
+    r = np.hypot(ux, uy)
+    _, ids = np.unique(corners.reshape(-1, 2), axis=0, return_inverse=True)
+    ids = ids.reshape(-1, 3)
+    pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3T, 2)
+    owner = np.tile(np.arange(len(ids)), 3)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    pairs, owner = pairs[order], owner[order]
+    twin = np.flatnonzero((pairs[1:] == pairs[:-1]).all(axis=1))  # edge k and k + 1 are one edge of two triangles
+    t0, t1 = owner[twin], owner[twin + 1]
+    good = ok[t0] & ok[t1]
+    t0, t1 = t0[good], t1[good]
+    return np.stack([centre[t0], centre[t1]], axis=1), np.column_stack([r[t0], r[t1]])
+
+
+def gap_beads(outline: MultiPolygon, covered: list, height: float, params: RegionParams) -> list[_Bead]:
+    """Variable-width beads along the medial axis of what the loops and the infill leave empty.
+
+    The gaps are `outline` minus `covered` (clipper paths), opened by gap_fill_min_width / 2 (parts
+    narrower than the narrowest bead are left; the opening rounds their corners by as much). Their medial axis is approximated by the Voronoi
+    diagram (`voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
+    whose ends are at least gap_fill_min_width / 2 from the boundary (which cuts the spurs to
+    the corners short), merged into polylines. A bead's width at each point is twice its distance to
+    the boundary plus the stadium overlap h (1 - π/4) of neighbouring beads, at most
+    GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
+    there), the others gap fill. Deterministic (GEOS' Voronoi of the same points).
+    """
+    min_w = params.gap_fill_min_width
+    kinds = [k for k, on in (("gap_fill", params.gap_fill), ("thin_wall", params.thin_walls)) if on]
+    if not kinds or outline.is_empty:
+        return []
+    empty = _clip(_geom_paths(outline), covered, pyclipper.CT_DIFFERENCE)
+    if not empty:
+        return []
+    opened = _cleaned(_rough_offset(_rough_offset(empty, -min_w / 2.0), min_w / 2.0))
+    if not opened:
+        return []
+    gaps = _tree(opened)
+    parts = shapely.get_parts(gaps)
+    if len(parts) == 0:
+        return []
+    boundary = shapely.segmentize(shapely.boundary(gaps), SKELETON_STEP)
+    samples = np.unique(shapely.get_coordinates(boundary), axis=0)
+    ends, radius = voronoi_edges(samples)
+    if len(ends) == 0:
+        return []
+    edges = shapely.linestrings(ends)
+    shapely.prepare(gaps)
+    keep = (radius >= min_w / 2.0).all(axis=1) & shapely.contains_properly(gaps, edges)
+    edges = edges[keep]
+    if len(edges) == 0:
+        return []
+    tree = shapely.STRtree(shapely.points(samples))
+    lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(edges)))
+    overlap = params.perimeter_overlap * height * (1.0 - math.pi / 4.0)
+    max_w = GAP_MAX_NOZZLES * params.nozzle_diameter
+    outline_edge = shapely.boundary(outline)
+    shapely.prepare(outline_edge)
+    owners = shapely.STRtree(parts).query_nearest(shapely.line_interpolate_point(lines, 0.5, normalized=True),
+                                                  all_matches=False)[1]
+    thin = shapely.dwithin(parts, outline_edge, 2.0 * GAP_ARC_TOLERANCE)[owners]
+    coords, index = shapely.get_coordinates(lines, return_index=True)
+    _, d = tree.query_nearest(shapely.points(coords), return_distance=True, all_matches=False)
+    widths = np.clip(2.0 * d + overlap, min_w, max_w)
+    splits = np.flatnonzero(np.diff(index)) + 1
+    out = []
+    for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
+        kind = "thin_wall" if is_thin else "gap_fill"
+        if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
+            out.append(_Bead(kind, pts, w))
+    return out
 
 
 class _WindowIntersection:
@@ -468,17 +631,22 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
     """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse.
 
     `shells` are those of layers first, first + 1, ...; `outlines`, `tops` and `bottoms` cover all layers.
+    Bridges (the skin over air) are grown by BRIDGE_ANCHOR into the rest of the skin, so their lines
+    end on the layer below; the solid skin resting on the previous layer's sparse infill is
+    `internal_bridge_infill` (the first of these shells is only there to give its sparse area).
     """
     out = []
     n = len(outlines)
     windows_up = _cover_windows(tops, bottoms, params.top_thickness, up=True)
     windows_down = _cover_windows(tops, bottoms, params.bottom_thickness, up=False)
     above, below = _WindowIntersection(outlines), _WindowIntersection(outlines)
+    previous_sparse = MultiPolygon()
     for i, shell in enumerate(shells, start=first):
         area = shell.infill_area
         kinds: dict[str, MultiPolygon] = {}
         if area.is_empty:
             out.append(kinds)
+            previous_sparse = MultiPolygon()
             continue
         area_paths = _geom_paths(area)
         top = _uncovered(area, area_paths, windows_up[i], above)
@@ -486,21 +654,30 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
         skin = top if bottom.is_empty else (bottom if top.is_empty else _multi(top.union(bottom)))
         # the exposed surface itself: not covered by the very next layer
         top_solid = top if top.is_empty or i == n - 1 else _multi(top.difference(outlines[i + 1]))
-        # over air: not resting on the previous layer
+        # over air: not resting on the previous layer, grown into the skin around it for anchors
         bridge = MultiPolygon()
         if i > 0 and not bottom.is_empty:
-            bridge = _multi(bottom.difference(outlines[i - 1]))
+            bridge = _drop_small(bottom.difference(outlines[i - 1]), params.min_area)
+            if not bridge.is_empty:
+                bridge = _multi(offset(bridge, BRIDGE_ANCHOR).intersection(skin))
             if not top_solid.is_empty and not bridge.is_empty:
                 bridge = _multi(bridge.difference(top_solid))
         solid = skin
         for taken in (top_solid, bridge):
             if not taken.is_empty and not solid.is_empty:
                 solid = _multi(solid.difference(taken))
+        internal_bridge_infill = MultiPolygon()
+        if not solid.is_empty and not previous_sparse.is_empty and params.infill_density < 1.0:
+            internal_bridge_infill = _drop_small(solid.intersection(previous_sparse), params.min_area)
+            if not internal_bridge_infill.is_empty:
+                solid = _multi(solid.difference(internal_bridge_infill))
         sparse = area.difference(skin) if not skin.is_empty else area
         kinds["top_solid_infill"] = _drop_small(top_solid, params.min_area)
         kinds["bridge_infill"] = _drop_small(bridge, params.min_area)
+        kinds["internal_bridge_infill"] = internal_bridge_infill
         kinds["solid_infill"] = _drop_small(solid, params.min_area)
         kinds["internal_infill"] = _drop_small(sparse, params.min_area)
+        previous_sparse = kinds["internal_infill"] if params.infill_density > 0 else MultiPolygon()
         out.append(kinds)
     return out
 
@@ -599,6 +776,8 @@ class _Item:
     closed: bool
     width: float
     seam: int | None = None  # fixed start vertex of a closed loop
+    widths: np.ndarray | None = None  # (N,) per-point widths of a variable-width path
+    ordered: bool = False  # printed in the given order (monotonic fill), the whole group maybe reversed
 
 
 def _order_items(items: list[_Item], position: np.ndarray, nearest_seam: bool) -> tuple[list[Path], np.ndarray]:
@@ -642,9 +821,24 @@ def _order_items(items: list[_Item], position: np.ndarray, nearest_seam: bool) -
         else:
             pts = item.points[::-1] if reverse else item.points
             position = pts[-1]
+        widths = None if item.widths is None else np.ascontiguousarray(item.widths[::-1] if reverse else item.widths)
         out.append(Path(kind=item.kind, points=np.ascontiguousarray(pts, dtype=np.float64), closed=item.closed,
-                        width=item.width))
+                        width=item.width if widths is None else float(widths.mean()), widths=widths))
     return out, position
+
+
+def _in_order(items: list[_Item], position: np.ndarray) -> tuple[list[Path], np.ndarray]:
+    """Open paths in their given order, or all reversed (each path too) when the last one's end is
+    nearer the nozzle than the first one's start; returns (paths, nozzle position after)."""
+    if not items:
+        return [], position
+    backwards = ((items[-1].points[-1] - position) ** 2).sum() < ((items[0].points[0] - position) ** 2).sum()
+    sequence = items[::-1] if backwards else items
+    out = []
+    for it in sequence:
+        pts = np.ascontiguousarray(it.points[::-1] if backwards else it.points, dtype=np.float64)
+        out.append(Path(kind=it.kind, points=pts, closed=False, width=it.width))
+    return out, out[-1].points[-1]
 
 
 #: below this many (ring vertex, target) pairs the nearest target is found by brute force, above by an STRtree
@@ -818,17 +1012,21 @@ def _planned_layers(plan: _PlanInput, jobs: int) -> Iterator[_LayerWork]:
 def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
     """Perimeters, skin classification, infill and support lines of layers lo..hi-1."""
     params = plan.params
-    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params) for i in range(lo, hi)]
-    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=lo)
+    start = max(lo - 1, 0)  # the layer below the chunk: its sparse area makes internal bridges
+    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params, beads=i >= lo) for i in range(start, hi)]
+    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=start)[lo - start:]
+    shells = shells[lo - start:]
     patterns = {
         "sparse": make_pattern(params.infill_pattern, params.infill_angle, connect=params.connect_infill),
         "solid": Rectilinear(angle=params.infill_angle, alternate=True, connect=params.connect_infill),
+        "monotonic": Monotonic(angle=params.infill_angle, alternate=True),
     }
     out = []
     for i, shell, kinds in zip(range(lo, hi), shells, classes):
         height = float(plan.heights[i])
         z_mid = float(plan.tops[i]) - height / 2.0
-        fills = _infill_items(i, z_mid, height, shell, kinds, patterns, params)
+        fills = [_Item(b.kind, b.points, False, float(b.widths.mean()), widths=b.widths) for b in shell.beads]
+        fills += _infill_items(i, z_mid, height, shell, kinds, patterns, params, plan.outlines[i - 1] if i else None)
         support = plan.supports[i]
         lines = [] if support is None else _support_lines(support, plan.outlines[i], i, z_mid, shell.widths[1], params)
         owner = _path_islands(list(plan.outlines[i].geoms), shell.loops, fills)
@@ -846,14 +1044,22 @@ def _path_islands(islands: list[Polygon], loops: list[list[np.ndarray]], fills: 
 
 
 def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: dict, patterns: dict,
-                  params: RegionParams) -> list[_Item]:
-    """Infill lines of one layer, by kind (INFILL_ORDER)."""
+                  params: RegionParams, lower: MultiPolygon | None = None) -> list[_Item]:
+    """Infill lines of one layer, by kind (INFILL_ORDER); `lower` is the previous layer's outline.
+
+    Bridges are round beads of diameter nozzle · sqrt(bridge_flow_ratio), BRIDGE_EXTRA_SPACING
+    apart, each piece turned across its shortest anchored span (infill.bridge_angle); internal
+    bridges cross the sparse lines below them. Top skins (and the skin of layer 0) are monotonic
+    when top_bottom_pattern says so; their lines keep their order (`ordered`)."""
     _, _, solid_w, sparse_w = shell.widths
     items: list[_Item] = []
+    solid_spacing = bead_spacing(solid_w, height, params.perimeter_overlap)
+    bridge_w = params.nozzle_diameter * math.sqrt(params.bridge_flow_ratio)
     for kind in INFILL_ORDER:
         region = classes.get(kind)
         if region is None or region.is_empty:
             continue
+        ordered = False
         if kind == "internal_infill":
             if params.infill_density <= 0:
                 continue
@@ -862,13 +1068,26 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
                 lines = patterns["solid"].fill(region, index, z, bead_spacing(width, height, params.perimeter_overlap))
             else:
                 lines = patterns["sparse"].fill(region, index, z, width / params.infill_density)
+        elif kind == "bridge_infill":
+            width, lines = bridge_w, []
+            for piece in region.geoms:
+                angle = bridge_angle(piece, lower, bridge_w + BRIDGE_EXTRA_SPACING)
+                lines += Rectilinear(angle=angle, alternate=False, connect=params.connect_infill).fill(
+                    piece, index, z, bridge_w + BRIDGE_EXTRA_SPACING)
+        elif kind == "internal_bridge_infill":
+            width = bridge_w
+            below = params.infill_angle + (90.0 if (index - 1) % 2 else 0.0)  # the rectilinear sparse lines below
+            lines = Rectilinear(angle=below + 90.0, alternate=False, connect=params.connect_infill).fill(
+                region, index, z, bridge_w + BRIDGE_EXTRA_SPACING)
         else:
             width = solid_w
-            lines = patterns["solid"].fill(region, index, z, bead_spacing(width, height, params.perimeter_overlap))
+            ordered = params.top_bottom_pattern == "monotonic" and (kind == "top_solid_infill" or index == 0)
+            pattern = patterns["monotonic"] if ordered else patterns["solid"]
+            lines = pattern.fill(region, index, z, solid_spacing)
         for line in lines:
             line = _drop_short_steps(line)
             if len(line) >= 2:
-                items.append(_Item(kind, line, False, width))
+                items.append(_Item(kind, line, False, width, ordered=ordered))
     return items
 
 
@@ -931,6 +1150,58 @@ def _order_layer(index, height, outlines, support, work: _LayerWork, params, pos
             paths.extend(ordered)
         for kind in INFILL_ORDER:
             group = [fills[k] for k in range(len(fills)) if fill_owner[k] == j and fills[k].kind == kind]
-            ordered, position = _order_items(group, position, False)
-            paths.extend(ordered)
+            for keep in (False, True):
+                part = [it for it in group if it.ordered == keep]
+                done, position = (_in_order(part, position) if keep else _order_items(part, position, False))
+                paths.extend(done)
+    if index > 0:
+        paths = overhang_perimeters(paths, outlines[index - 1])
     return paths, position, previous_seams
+
+
+def overhang_perimeters(paths: list[Path], lower: MultiPolygon) -> list[Path]:
+    """`paths` with the parts of their perimeter loops that hang over air split off as open
+    "overhang_perimeter" paths (in place, so the print order and the seams stay).
+
+    A segment overhangs when its middle is outside `lower` (the previous layer's outline), i.e. more
+    than half its bead is over air; its degree is the fraction of the bead over air,
+    clip((d + w/2) / w, 0, 1) for its middle d mm outside, rounded up to quarters (so a loop splits
+    into a few paths). Loops that do not overhang are returned as they were."""
+    loops = [k for k, p in enumerate(paths) if p.closed and p.kind in ("perimeter", "external_perimeter")]
+    if not loops or lower.is_empty:
+        return paths
+    starts = np.cumsum([0] + [len(paths[k].points) for k in loops])
+    every = np.concatenate([paths[k].points for k in loops])
+    following = np.concatenate([np.roll(paths[k].points, -1, axis=0) for k in loops])
+    middle = 0.5 * (every + following)
+    shapely.prepare(lower)
+    outside = ~shapely.contains_xy(lower, middle[:, 0], middle[:, 1])
+    if not outside.any():
+        return paths
+    widths = np.repeat([paths[k].width for k in loops], np.diff(starts))
+    degree = np.zeros(len(every))
+    far = np.flatnonzero(outside)
+    d = shapely.distance(shapely.points(middle[far]), lower)
+    degree[far] = np.ceil(4.0 * np.clip((d + widths[far] / 2.0) / widths[far], 0.0, 1.0)) / 4.0
+    out = list(paths)
+    for n, k in enumerate(loops):
+        level = degree[starts[n]: starts[n + 1]]
+        if not (level > 0.5).any():
+            continue
+        out[k] = _split_loop(paths[k], np.where(level > 0.5, level, 0.0))
+    return [p for group in out for p in (group if isinstance(group, list) else [group])]
+
+
+def _split_loop(loop: Path, level: np.ndarray) -> list[Path]:
+    """The closed `loop` as open paths, one per run of segments (segment j from point j to j + 1,
+    the last one closing) of equal `level` (K,): 0 keeps the loop's kind, > 0 is an overhang of that degree."""
+    pts = loop.points
+    closed = np.vstack([pts, pts[:1]])
+    change = np.flatnonzero(np.diff(level)) + 1
+    bounds = np.r_[0, change, len(level)]
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        over = float(level[a])
+        out.append(Path(kind="overhang_perimeter" if over > 0 else loop.kind, points=closed[a: b + 1], closed=False,
+                        width=loop.width, overhang=over))
+    return out

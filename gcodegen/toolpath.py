@@ -15,11 +15,17 @@ KINDS = (
     "support_interface",
     "perimeter",
     "external_perimeter",
+    "overhang_perimeter",
+    "thin_wall",
+    "gap_fill",
     "internal_infill",
     "solid_infill",
+    "internal_bridge_infill",
     "top_solid_infill",
     "bridge_infill",
 )
+#: kinds printed as a round bead over air (diameter = `width`), not a flattened stadium
+ROUND_KINDS = ("bridge_infill", "internal_bridge_infill")
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,13 +36,19 @@ class Path:
         kind: one of KINDS.
         points: (N, 2) float64 XY in mm, in the oriented part frame (the writer adds the bed offset).
         closed: True for loops (the writer returns to points[0]); points are not repeated at the end.
-        width: extrusion width, mm.
+        width: extrusion width, mm (round kinds: the bead diameter).
+        widths: None (every segment is `width` wide), or (N,) width at each point, mm: segment j
+            is (widths[j] + widths[j + 1]) / 2 wide (gap fill and thin walls); `width` is then their mean.
+        overhang: for "overhang_perimeter", the fraction (0.5–1) of the bead that hangs over air;
+            the writer slows it down by that degree.
     """
 
     kind: str
     points: np.ndarray
     closed: bool
     width: float
+    widths: np.ndarray | None = None
+    overhang: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)

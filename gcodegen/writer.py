@@ -27,7 +27,7 @@ import numpy as np
 
 from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
 from gcodegen.profile import Profile, toml_literal
-from gcodegen.toolpath import KINDS, LayerPaths, Path
+from gcodegen.toolpath import KINDS, ROUND_KINDS, LayerPaths, Path
 from holeopt.errors import UserError
 
 COMMENT_STYLES = ("prusaslicer", "cura")
@@ -40,8 +40,12 @@ PRUSA_TYPES = {
     "support_interface": "Support material interface",
     "perimeter": "Perimeter",
     "external_perimeter": "External perimeter",
+    "overhang_perimeter": "Overhang perimeter",
+    "thin_wall": "External perimeter",
+    "gap_fill": "Gap fill",
     "internal_infill": "Internal infill",
     "solid_infill": "Solid infill",
+    "internal_bridge_infill": "Bridge infill",
     "top_solid_infill": "Top solid infill",
     "bridge_infill": "Bridge infill",
 }
@@ -53,8 +57,12 @@ CURA_TYPES = {
     "support_interface": "SUPPORT-INTERFACE",
     "perimeter": "WALL-INNER",
     "external_perimeter": "WALL-OUTER",
+    "overhang_perimeter": "WALL-OUTER",
+    "thin_wall": "WALL-OUTER",
+    "gap_fill": "WALL-INNER",
     "internal_infill": "FILL",
     "solid_infill": "SKIN",
+    "internal_bridge_infill": "SKIN",
     "top_solid_infill": "SKIN",
     "bridge_infill": "SKIN",
 }
@@ -66,8 +74,12 @@ SPEED_KEYS = {
     "support_interface": "support",
     "perimeter": "perimeter",
     "external_perimeter": "external_perimeter",
+    "overhang_perimeter": "external_perimeter",  # slowed towards speeds.overhang_perimeter by the overhang
+    "thin_wall": "external_perimeter",
+    "gap_fill": "gap_fill",
     "internal_infill": "internal_infill",
     "solid_infill": "solid_infill",
+    "internal_bridge_infill": "bridge",
     "top_solid_infill": "top_solid_infill",
     "bridge_infill": "bridge",
 }
@@ -133,9 +145,14 @@ def filament_area(profile: Profile) -> float:
     return math.pi * d * d / 4.0
 
 
-def e_per_mm(width: float, height: float, profile: Profile) -> float:
-    """Filament length per mm of path for a line of `width` on a layer of `height`."""
-    area = stadium_area(width, height)
+def e_per_mm(width, height: float, profile: Profile, shape: str = "stadium"):
+    """Filament length per mm of path for a line of `width` (mm, or an array of widths) on a layer of
+    `height`; shape "round": a round bead of diameter `width` (bridges over air)."""
+    area = math.pi * np.square(width) / 4.0 if shape == "round" else stadium_area(width, height)
+    if np.ndim(width):
+        if np.any(np.asarray(width) <= 0) or height <= 0 or np.any(area <= 0):
+            raise ValueError(f"extrusion widths {np.min(width)}..{np.max(width)} on a {height} mm layer give no cross-section")
+        return area * profile.print.extrusion_multiplier / filament_area(profile)
     if width <= 0 or height <= 0 or area <= 0:
         raise ValueError(f"extrusion width {width} and layer height {height} give no cross-section")
     return area * profile.print.extrusion_multiplier / filament_area(profile)
@@ -440,6 +457,8 @@ class _PreparedPath:
     seg: np.ndarray  # (k,) segment lengths of the rounded points
     length: float
     speed: float  # mm/s, before slow-down
+    widths: np.ndarray | None = None  # (k,) segment widths of a variable-width path
+    overhang: float = 0.0
 
 
 def _checked_points(path: Path) -> np.ndarray:
@@ -458,13 +477,19 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
     """The printable ones of `paths` in machine coordinates: rounded to what prints, closing point
     added to loops, points that print the same as the one before dropped. All paths of a layer in
     one vectorised pass; speeds are left at 0."""
-    pieces, owners = [], []
+    pieces, owners, point_widths = [], [], []
     for k, path in enumerate(paths):
         pts = _checked_points(path)
         if len(pts) == 0:
             continue
-        pieces.append(np.vstack([pts, pts[:1]]) if path.closed and len(pts) > 1 else pts)
+        closing = path.closed and len(pts) > 1
+        pieces.append(np.vstack([pts, pts[:1]]) if closing else pts)
         owners.append(k)
+        if path.widths is not None:
+            w = np.asarray(path.widths, dtype=np.float64).reshape(-1)
+            point_widths.append(np.r_[w, w[:1]] if closing else w)
+        else:
+            point_widths.append(np.full(len(pieces[-1]), np.nan))
     if not pieces:
         return []
     sizes = np.array([len(piece) for piece in pieces])
@@ -478,6 +503,7 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
     keep[starts] = True  # a path's first point is always printed
     kept_sizes = np.add.reduceat(keep, starts)
     every = every[keep]
+    every_w = np.concatenate(point_widths)[keep]
     seg_all = np.hypot(*np.diff(every, axis=0).T)  # seg_all[j] runs from every[j] to every[j + 1]
     out = []
     begin = 0
@@ -486,7 +512,12 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
         if size >= 2:
             path = paths[k]
             seg = seg_all[begin : end - 1]
-            out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0))
+            widths = None
+            if path.widths is not None:
+                w = every_w[begin:end]
+                widths = 0.5 * (w[:-1] + w[1:])
+            out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0,
+                                     widths, float(path.overhang)))
         begin = end
     return out
 
@@ -531,6 +562,7 @@ class _Emitter:
         self.z_f = _feed(profile.speeds.z)
         cool = profile.cooling
         self.fan_layer = cool.disable_fan_first_layers if cool.fan_speed > 0 else None  # the fan starts here
+        self.fan = 0.0  # the fan's current speed, %
         self.chunks: list[str] = []
         self.length = 0  # characters written so far
         self.items: list[str | MoveBlock] = []  # text chunks and MoveBlocks of chunks[:text_from]
@@ -755,6 +787,9 @@ def _prepare_row(lay: LayerPaths, li: int, offset: np.ndarray, profile: Profile)
     row = _prepare_paths(lay.paths, offset)
     for pp in row:
         pp.speed = sp.first_layer if li == 0 else sp[SPEED_KEYS[pp.kind]]
+        if pp.kind == "overhang_perimeter" and li > 0:  # half the bead over air: as is; all of it: overhang speed
+            degree = min(max(2.0 * pp.overhang - 1.0, 0.0), 1.0)
+            pp.speed = min(pp.speed, pp.speed + (sp.overhang_perimeter - pp.speed) * degree)
     return row
 
 
@@ -855,10 +890,11 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
                 em.line(line)
     if em.fan_layer is not None and li == em.fan_layer:
         em.line(fan_gcode(cool.fan_speed))
+        em.fan = cool.fan_speed
     if not row:
         em.move_z(z)
     last_type = last_width = None
-    epm: dict[float, float] = {}  # filament mm per path mm, by width (the layer's height is one)
+    epm: dict[tuple[float, str], float] = {}  # filament mm per path mm, by width and shape (one layer height)
     for pp, speed, (d, retracting) in zip(row, speeds, travels):
         start_xy = pp.pts[0]
         hop = 0.0
@@ -877,9 +913,17 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if prusa and pp.width != last_width:
             em.line(f";WIDTH:{fmt_num(pp.width)}")
             last_width = pp.width
-        if pp.width not in epm:
-            epm[pp.width] = e_per_mm(pp.width, h, profile)
-        em.extrude(pp.pts, pp.seg, epm[pp.width], _feed(float(speed)))
+        fan = cool.bridge_fan_speed if pp.kind in ROUND_KINDS else cool.fan_speed
+        if em.fan_layer is not None and li >= em.fan_layer and fan != em.fan:
+            em.line(fan_gcode(fan))
+            em.fan = fan
+        shape = "round" if pp.kind in ROUND_KINDS else "stadium"
+        if pp.widths is not None:
+            em.extrude(pp.pts, pp.seg, e_per_mm(pp.widths, h, profile), _feed(float(speed)))
+            continue
+        if (pp.width, shape) not in epm:
+            epm[(pp.width, shape)] = e_per_mm(pp.width, h, profile, shape)
+        em.extrude(pp.pts, pp.seg, epm[(pp.width, shape)], _feed(float(speed)))
     return seconds, was_slowed
 
 

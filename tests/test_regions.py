@@ -165,7 +165,7 @@ def test_skins_by_thickness_on_stepped_part():
     polys, tops, heights = stepped_part()
     params = RegionParams(top_thickness=0.8, bottom_thickness=0.6)
     layers = plan_layers(polys, tops, heights, params)
-    solid = {"solid_infill", "top_solid_infill", "bridge_infill"}
+    solid = {"solid_infill", "top_solid_infill", "bridge_infill", "internal_bridge_infill"}
     step_surface = tops[tops <= 6.0 + 1e-9].max()  # the top of the last wide layer
     # on the step's exposed area: solid skin under z = 6 spanning >= 0.8 mm, not a layer count
     thickness, hit = skin_span([l for l in layers if l.z_top <= step_surface + 1e-9 and l.z_top > 1.0], (5, 5), solid)
@@ -309,7 +309,7 @@ def test_sliced_stepped_part_end_to_end():
     assert abs(tops[-1] - 6.0) < 1e-9
     slices = slice_mesh(mesh, tops - heights / 2)
     layers = plan_layers(slices, tops, heights, RegionParams(top_thickness=0.7))
-    solid = {"solid_infill", "top_solid_infill", "bridge_infill"}
+    solid = {"solid_infill", "top_solid_infill", "bridge_infill", "internal_bridge_infill"}
     thickness, hit = skin_span([l for l in layers if 1.5 < l.z_top <= 3.0 + 1e-9], (4, 4), solid)
     assert 0.7 - 1e-9 <= thickness < 0.7 + 0.3
     assert abs(max(l.z_top for l in hit) - 3.0) < 1e-9

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gcodegen.profile import load_profile
-from gcodegen.toolpath import KINDS, LayerPaths, Path
+from gcodegen.toolpath import KINDS, ROUND_KINDS, LayerPaths, Path
 from gcodegen.writer import (
     CURA_TYPES,
     PRUSA_TYPES,
@@ -104,7 +104,8 @@ def body_only(text):
 
 @pytest.mark.parametrize("relative", [False, True])
 @pytest.mark.parametrize("height", [0.07, 0.1, 0.15, 0.2, 0.25])
-def test_e_per_mm_is_the_stadium_formula_for_every_kind(relative, height):
+def test_e_per_mm_is_the_bead_formula_for_every_kind(relative, height):
+    """Stadium beads (w − h)·h + π h²/4 for every kind but the bridges, which are round beads π w²/4."""
     prof = profile("prusa_mk3s", "pla", f"printer.relative_e={'true' if relative else 'false'}", "print.extrusion_multiplier=0.95")
     widths = {k: 0.4 + 0.02 * i for i, k in enumerate(KINDS)}
     paths = [Path(k, SQUARE + 3.0 * i, i % 2 == 0, widths[k]) for i, k in enumerate(KINDS)]
@@ -116,7 +117,8 @@ def test_e_per_mm_is_the_stadium_formula_for_every_kind(relative, height):
     for m in moves:
         if m["de"] > 0 and m["xy"] > 0 and m["layer"] == 1:
             kind = next(k for k in KINDS if PRUSA_TYPES[k] == m["type"] and abs(widths[k] - m["width"]) < 1e-9)
-            expected = stadium_area(widths[kind], height) * 0.95 / area_f
+            area = math.pi * widths[kind] ** 2 / 4 if kind in ROUND_KINDS else stadium_area(widths[kind], height)
+            expected = area * 0.95 / area_f
             assert m["height"] == pytest.approx(height)
             assert m["de"] / m["xy"] == pytest.approx(expected, rel=2e-3, abs=2e-5)
             seen.add(kind)

@@ -56,19 +56,22 @@ class Beads:
 
 
 def read_gcode(path, filament_diameter: float = 1.75) -> list[Beads]:
-    """The layers of a G-code file as Beads (layers by the Z their extrusions print at; skirt and brim
-    left out). Absolute XY assumed (G90), E relative or absolute (M83 / M82, G92 E resets)."""
+    """The layers of a G-code file as Beads (layers by the Z their extrusions print at; skirt, brim and
+    what comes before the first layer marker (;LAYER_CHANGE or ;LAYER:) left out). Absolute XY assumed (G90), E relative or absolute (M83 / M82, G92 E resets)."""
     area_f = math.pi * filament_diameter**2 / 4.0
     x = y = z = e = 0.0
     relative_e = False
-    skip = False
+    skip = True  # the start G-code (purge lines) until the first layer marker
     path_id = 0
     extruding = False
     rows: list[tuple[float, float, float, float, float, float, int]] = []  # z, x0, y0, x1, y1, de, path
     with open(path, encoding="utf-8", errors="replace") as handle:
         for raw in handle:
             if raw.startswith(";"):
-                if raw.startswith(";TYPE:"):
+                if raw.startswith((";LAYER_CHANGE", ";LAYER:")) and path_id == 0:
+                    skip = False
+                    path_id = 1
+                elif raw.startswith(";TYPE:") and path_id:
                     name = raw[6:].strip().lower()
                     skip = any(t in name for t in SKIP_TYPES)
                     path_id += 1
@@ -320,6 +323,33 @@ def compare_layer(beads: Beads, outline, skin, shift: np.ndarray, grid: float = 
     )
 
 
+def register(layers: list[Beads], tris: np.ndarray, mids: np.ndarray, shift: np.ndarray, grid: float = GRID,
+             reach: float = 0.3) -> np.ndarray:
+    """The XY shift (2,) of the G-code against the STL, refined from `shift` (the bounding-box centres'):
+    the whole-pixel offset within ±`reach` mm that puts the least bead area outside the slice, on
+    the layers at a quarter, half and three quarters of the height. (A slicer's extrusions need not be
+    symmetric about the part's centre: gap fill on one side only moves their bounding box.)"""
+    n = int(round(reach / grid))
+    scores = np.zeros((2 * n + 1, 2 * n + 1))
+    for k in sorted({len(layers) // 4, len(layers) // 2, (3 * len(layers)) // 4}):
+        outline = section(tris, float(mids[k]))
+        if outline.is_empty:
+            continue
+        x0, y0, x1, y1 = outline.bounds
+        x0, y0 = math.floor((x0 - 1.0) / grid) * grid, math.floor((y0 - 1.0) / grid) * grid
+        nx, ny = int((x1 + 1.0 - x0) / grid) + 1, int((y1 + 1.0 - y0) / grid) + 1
+        moved = Beads(0.0, 0.0, layers[k].segments - shift, layers[k].widths, layers[k].path)
+        beads = coverage(moved, x0, y0, nx, ny, grid) > 0
+        outside = ~_mask(outline, x0, y0, nx, ny, grid)
+        for a in range(-n, n + 1):  # bead raster moved by (a, b) pixels: beads[j - b, i - a]
+            for b in range(-n, n + 1):
+                src = beads[max(0, -b): ny - max(0, b), max(0, -a): nx - max(0, a)]
+                dst = outside[max(0, b): ny - max(0, -b), max(0, a): nx - max(0, -a)]
+                scores[b + n, a + n] += np.count_nonzero(src & dst)
+    b, a = np.unravel_index(int(np.argmin(scores)), scores.shape)
+    return shift - grid * np.array([a - n, b - n])
+
+
 def evaluate(gcode_path, stl_path, top: float = 0.8, bottom: float = 0.6, layer_step: int = 1,
              filament_diameter: float = 1.75, grid: float = GRID) -> dict:
     """The measures (see the module docstring) of one G-code against its STL, every `layer_step`-th layer."""
@@ -331,6 +361,7 @@ def evaluate(gcode_path, stl_path, top: float = 0.8, bottom: float = 0.6, layer_
     every = np.concatenate([b.segments.reshape(-1, 2) for b in layers[1:] or layers])  # no purge lines
     shift = (every.min(axis=0) + every.max(axis=0)) / 2.0 - (stl_lo[:2] + stl_hi[:2]) / 2.0
     mids = np.array([b.z - b.height / 2.0 for b in layers])
+    shift = register(layers, tris, mids, shift, grid)
     cache: dict[int, object] = {}
 
     def outline(k: int):
