@@ -928,6 +928,8 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(C, "fan_speed", fan)
     if has("disable_fan_first_layers"):
         put(C, "disable_fan_first_layers", int(num("disable_fan_first_layers")))
+    if has("bridge_fan_speed"):
+        put(C, "bridge_fan_speed", num("bridge_fan_speed"))
     if has("slowdown_below_layer_time"):
         cooling = not has("cooling") or _ini_first(ini["cooling"]) == "1"
         put(C, "min_layer_time", num("slowdown_below_layer_time") if cooling else 0.0)
@@ -954,6 +956,14 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(PR, "infill_angle", num("fill_angle"))
     if has("external_perimeters_first"):
         put(PR, "external_perimeters_first", ini["external_perimeters_first"].strip() == "1")
+    if has("thin_walls"):
+        put(PR, "thin_walls", ini["thin_walls"].strip() == "1")
+    if has("gap_fill_enabled"):
+        put(PR, "gap_fill", ini["gap_fill_enabled"].strip() == "1")
+    if has("bridge_flow_ratio"):
+        put(PR, "bridge_flow_ratio", num("bridge_flow_ratio"))
+    if has("top_fill_pattern"):
+        put(PR, "top_bottom_pattern", "monotonic" if ini["top_fill_pattern"].strip().startswith("monotonic") else "rectilinear")
     if has("seam_position"):
         put(PR, "seam", ini["seam_position"].strip())
     for ours, keys in (("extrusion_width", ("extrusion_width", "perimeter_extrusion_width")), ("first_layer_width", ("first_layer_extrusion_width",))):

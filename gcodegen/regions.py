@@ -37,12 +37,27 @@ skin likewise: covered by every layer j < i with top_j > b_i - bottom_thickness,
 reach down that far (the bed does not cover). So the skin under an exposed surface spans at least
 the thickness whatever the layer heights. Within the skins, the part not covered by the very next
 layer is `top_solid_infill`, the part not resting on the previous layer (layer > 0) is
-`bridge_infill`, the rest `solid_infill`; the remaining infill area is sparse `internal_infill` at
-`infill_density` (spacing = width / density, see gcodegen.infill). The intersections of the
-covering layers are kept in a sliding window (two-stack aggregate), about three shapely
-intersections per layer whatever the number of layers in the thickness. Solid, top and bridge
-infill are rectilinear at the bead spacing, ±infill_angle alternating by layer (bridges are not yet
-turned across their gap).
+`bridge_infill` (grown by BRIDGE_ANCHOR into the infill area around it, so its lines end on the
+layer below), the solid skin resting on the previous layer's sparse infill `internal_bridge_infill`, the
+rest `solid_infill`; the remaining infill area is sparse `internal_infill` at `infill_density`
+(spacing = width / density, see gcodegen.infill). The intersections of the covering layers are
+kept in a sliding window (two-stack aggregate), about three shapely intersections per layer
+whatever the number of layers in the thickness. Solid infill is rectilinear at the bead spacing,
+±infill_angle alternating by layer; top skins and layer 0 monotonic (gcodegen.infill.Monotonic,
+printed in their order); solid pieces under NARROW_SOLID_BEADS beads across concentric loops.
+Bridges are round beads (diameter nozzle · √bridge_flow_ratio), each piece turned across its
+shortest anchored span (gcodegen.infill.bridge_angle, as PrusaSlicer's BridgeDetector); internal
+bridges cross the sparse lines below.
+
+Gap fill and thin walls (`gap_beads`): what the loops' beads and the infill leave of the outline,
+opened by gap_fill_min_width / 2, gets variable-width beads along its medial axis (the Voronoi
+edges of its densified boundary, from GEOS' Delaunay triangulation), as wide as the gap at each
+point (Path.widths). Gaps touching the outline are thin walls (`thin_wall`), the others
+`gap_fill`. Hole walls keep their loops exactly: the beads only go where no loop is.
+
+Overhangs (`overhang_perimeters`): the runs of a perimeter loop whose segment middles lie outside
+the previous layer's outline (more than half the bead over air) become open `overhang_perimeter`
+paths in place, with the fraction of the bead over air (Path.overhang), which the writer slows down by.
 
 First layer: every extrusion uses `first_layer_width`. Brim: `brim_width` of concentric loops
 outside the outer contours. Skirt: `skirt_loops` (more if needed for `skirt_min_length`) around the
@@ -55,7 +70,8 @@ Supports: `support_regions[i]` (from a later support planner) minus the part gro
 
 Order within a layer: skirt, brim, support, then islands in nearest-neighbour order from the
 nozzle; per island its perimeters (inner loops first unless external_perimeters_first), then its
-infill (internal, solid, bridge, top solid), each kind in nearest-neighbour order. Deterministic.
+thin walls, gap fill and infill (INFILL_ORDER), each kind in nearest-neighbour order (monotonic
+lines in their own order, from whichever end is nearer). Deterministic.
 """
 
 from __future__ import annotations
@@ -77,7 +93,7 @@ from gcodegen.toolpath import LayerPaths, Path
 from holeopt.errors import UserError
 
 #: the opening radius of each perimeter inset, as a fraction of the bead width: centreline regions
-#: thinner than 2 · THIN_FRACTION · w are dropped (no gap fill or thin walls yet)
+#: thinner than 2 · THIN_FRACTION · w are dropped (and left to gap fill and thin walls)
 THIN_FRACTION = 0.15
 #: how far (in bead widths) the aligned seam looks for the previous layer's seam
 ALIGNED_SEAM_REACH = 4.0
@@ -92,6 +108,8 @@ ARC_TOLERANCE = 1e-3
 CLEAN_DISTANCE = 5e-3
 #: bridge lines are the bead diameter plus this apart (PrusaSlicer's BRIDGE_EXTRA_SPACING), mm
 BRIDGE_EXTRA_SPACING = 0.05
+#: solid pieces narrower than this many beads (their beads' extent) are filled with concentric loops
+NARROW_SOLID_BEADS = 3.0
 #: bridges over air reach this far into the surrounding skin, so their lines end on the layer below, mm
 BRIDGE_ANCHOR = 1.0
 #: the boundary of a gap is sampled this densely for its Voronoi skeleton, mm
@@ -108,6 +126,7 @@ MITER_LIMIT = 4.0
 CORNER_ANGLE = math.radians(30.0)
 
 SEAMS = ("aligned", "nearest", "rear")
+TOP_BOTTOM_PATTERNS = ("monotonic", "rectilinear")
 #: after an island's loops, its paths of these kinds in this order
 INFILL_ORDER = ("thin_wall", "gap_fill", "internal_infill", "solid_infill", "internal_bridge_infill", "bridge_infill",
                 "top_solid_infill")
@@ -202,6 +221,13 @@ class RegionParams:
             raise UserError(f"infill_pattern '{self.infill_pattern}': use one of {', '.join(PATTERNS)}")
         if self.seam not in SEAMS:
             raise UserError(f"seam '{self.seam}': use one of {', '.join(SEAMS)}")
+        if self.top_bottom_pattern not in TOP_BOTTOM_PATTERNS:
+            raise UserError(f"top_bottom_pattern '{self.top_bottom_pattern}': use one of {', '.join(TOP_BOTTOM_PATTERNS)}")
+        if not 0.0 <= self.gap_fill_min_width < self.nozzle_diameter * GAP_MAX_NOZZLES:
+            raise UserError(f"gap_fill_min_width = {self.gap_fill_min_width}: give 0 or more, less than "
+                            f"{GAP_MAX_NOZZLES:g} nozzle diameters ({self.nozzle_diameter * GAP_MAX_NOZZLES:g} mm)")
+        if not self.bridge_flow_ratio > 0:
+            raise UserError(f"bridge_flow_ratio = {self.bridge_flow_ratio}: must be > 0")
         if not 0.0 <= self.infill_overlap <= 1.0 or not 0.0 <= self.perimeter_overlap <= 1.0:
             raise UserError("infill_overlap and perimeter_overlap must be between 0 and 1")
 
@@ -397,7 +423,7 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
     infill_area = _drop_small(infill_area, params.min_area)
     found = []
     if beads and (params.gap_fill or params.thin_walls):
-        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), height, params)
+        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), params)
     return _Shell(loops=loops, infill_area=infill_area, widths=widths, beads=found)
 
 
@@ -474,7 +500,7 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([centre[t0], centre[t1]], axis=1), np.column_stack([r[t0], r[t1]])
 
 
-def gap_beads(outline: MultiPolygon, covered: list, height: float, params: RegionParams) -> list[_Bead]:
+def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> list[_Bead]:
     """Variable-width beads along the medial axis of what the loops and the infill leave empty.
 
     The gaps are `outline` minus `covered` (clipper paths), opened by gap_fill_min_width / 2 (parts
@@ -482,8 +508,8 @@ def gap_beads(outline: MultiPolygon, covered: list, height: float, params: Regio
     diagram (`voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
     whose ends are at least gap_fill_min_width / 2 from the boundary (which cuts the spurs to
     the corners short), merged into polylines. A bead's width at each point is twice its distance to
-    the boundary plus the stadium overlap h (1 - π/4) of neighbouring beads, at most
-    GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
+    the boundary (the gap's edges are the neighbouring beads' edges, which already overlap their own
+    neighbours), between gap_fill_min_width and GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
     there), the others gap fill. Deterministic (GEOS' Voronoi of the same points).
     """
     min_w = params.gap_fill_min_width
@@ -513,7 +539,6 @@ def gap_beads(outline: MultiPolygon, covered: list, height: float, params: Regio
         return []
     tree = shapely.STRtree(shapely.points(samples))
     lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(edges)))
-    overlap = params.perimeter_overlap * height * (1.0 - math.pi / 4.0)
     max_w = GAP_MAX_NOZZLES * params.nozzle_diameter
     outline_edge = shapely.boundary(outline)
     shapely.prepare(outline_edge)
@@ -522,7 +547,7 @@ def gap_beads(outline: MultiPolygon, covered: list, height: float, params: Regio
     thin = shapely.dwithin(parts, outline_edge, 2.0 * GAP_ARC_TOLERANCE)[owners]
     coords, index = shapely.get_coordinates(lines, return_index=True)
     _, d = tree.query_nearest(shapely.points(coords), return_distance=True, all_matches=False)
-    widths = np.clip(2.0 * d + overlap, min_w, max_w)
+    widths = np.clip(2.0 * d, min_w, max_w)
     splits = np.flatnonzero(np.diff(index)) + 1
     out = []
     for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
@@ -631,8 +656,8 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
     """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse.
 
     `shells` are those of layers first, first + 1, ...; `outlines`, `tops` and `bottoms` cover all layers.
-    Bridges (the skin over air) are grown by BRIDGE_ANCHOR into the rest of the skin, so their lines
-    end on the layer below; the solid skin resting on the previous layer's sparse infill is
+    Bridges (the skin over air) are grown by BRIDGE_ANCHOR into the infill area around them (which
+    becomes skin), so their lines end on the layer below; the solid skin resting on the previous layer's sparse infill is
     `internal_bridge_infill` (the first of these shells is only there to give its sparse area).
     """
     out = []
@@ -654,12 +679,13 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
         skin = top if bottom.is_empty else (bottom if top.is_empty else _multi(top.union(bottom)))
         # the exposed surface itself: not covered by the very next layer
         top_solid = top if top.is_empty or i == n - 1 else _multi(top.difference(outlines[i + 1]))
-        # over air: not resting on the previous layer, grown into the skin around it for anchors
+        # over air: not resting on the previous layer, grown into the infill area around it for anchors
         bridge = MultiPolygon()
         if i > 0 and not bottom.is_empty:
             bridge = _drop_small(bottom.difference(outlines[i - 1]), params.min_area)
             if not bridge.is_empty:
-                bridge = _multi(offset(bridge, BRIDGE_ANCHOR).intersection(skin))
+                bridge = _multi(offset(bridge, BRIDGE_ANCHOR).intersection(area))
+                skin = _multi(skin.union(bridge))
             if not top_solid.is_empty and not bridge.is_empty:
                 bridge = _multi(bridge.difference(top_solid))
         solid = skin
@@ -1049,8 +1075,9 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
 
     Bridges are round beads of diameter nozzle · sqrt(bridge_flow_ratio), BRIDGE_EXTRA_SPACING
     apart, each piece turned across its shortest anchored span (infill.bridge_angle); internal
-    bridges cross the sparse lines below them. Top skins (and the skin of layer 0) are monotonic
-    when top_bottom_pattern says so; their lines keep their order (`ordered`)."""
+    bridges cross the sparse lines below them. Solid pieces under NARROW_SOLID_BEADS beads across
+    are concentric loops (`_split_narrow`). Top skins (and the skin of layer 0) are monotonic when
+    top_bottom_pattern says so; their lines keep their order (`ordered`)."""
     _, _, solid_w, sparse_w = shell.widths
     items: list[_Item] = []
     solid_spacing = bead_spacing(solid_w, height, params.perimeter_overlap)
@@ -1081,14 +1108,39 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
                 region, index, z, bridge_w + BRIDGE_EXTRA_SPACING)
         else:
             width = solid_w
+            region, narrow = _split_narrow(region, solid_spacing)
+            for ring in narrow:
+                items.append(_Item(kind, ring, True, width))
             ordered = params.top_bottom_pattern == "monotonic" and (kind == "top_solid_infill" or index == 0)
             pattern = patterns["monotonic"] if ordered else patterns["solid"]
-            lines = pattern.fill(region, index, z, solid_spacing)
+            lines = pattern.fill(region, index, z, solid_spacing) if not region.is_empty else []
         for line in lines:
             line = _drop_short_steps(line)
             if len(line) >= 2:
                 items.append(_Item(kind, line, False, width, ordered=ordered))
     return items
+
+
+def _split_narrow(region: MultiPolygon, spacing: float) -> tuple[MultiPolygon, list[np.ndarray]]:
+    """(the pieces of a solid centreline region at least NARROW_SOLID_BEADS beads across, closed
+    concentric loops filling the narrower ones). A narrow piece (a nut trap's floor, a ring around a
+    hole) gets its outline as a loop and insets `spacing` apart until nothing is left, so its beads
+    follow its walls instead of crossing it in short stubs."""
+    parts = shapely.get_parts(region)
+    if len(parts) == 0:
+        return region, []
+    # a centreline region c wide holds beads over c + one bead: narrow when c < (NARROW_SOLID_BEADS - 1) beads
+    narrow = shapely.is_empty(shapely.buffer(parts, -(NARROW_SOLID_BEADS - 1.0) * spacing / 2.0, quad_segs=2))
+    if not narrow.any():
+        return region, []
+    rings: list[np.ndarray] = []
+    paths = _geom_paths(MultiPolygon(list(parts[narrow])))
+    for _ in range(int(NARROW_SOLID_BEADS) + 1):
+        if not paths:
+            break
+        rings.extend(_path_rings(paths))
+        paths = _offset_paths(paths, -spacing, pyclipper.JT_ROUND)
+    return MultiPolygon(list(parts[~narrow])), rings
 
 
 def _drop_short_steps(line: np.ndarray, tol: float = MIN_STEP) -> np.ndarray:

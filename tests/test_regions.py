@@ -497,7 +497,8 @@ def test_skins_do_not_depend_on_chunk_boundaries(monkeypatch):
         assert len(parallel.layer_chunks(len(polys))) == -(-len(polys) // size)
         chunked = plan_layers(polys, tops, heights, params, jobs=1)
         for la, lb in zip(whole, chunked):
-            for kind in ("top_solid_infill", "solid_infill", "bridge_infill", "internal_infill"):
+            for kind in ("top_solid_infill", "solid_infill", "bridge_infill", "internal_bridge_infill", "internal_infill",
+                         "gap_fill", "thin_wall"):
                 length_a = sum(total_length([p.points]) for p in paths_of(la, kind))
                 length_b = sum(total_length([p.points]) for p in paths_of(lb, kind))
                 assert abs(length_a - length_b) <= 1e-6 * max(1.0, length_a), (la.index, kind)
@@ -514,3 +515,230 @@ def test_jobs_from_the_environment(monkeypatch):
             default_jobs()
     monkeypatch.delenv("STL2GCODE_JOBS")
     assert default_jobs() >= 1
+
+
+# ----------------------------------------------------------------------------- gap fill, thin walls, bridges,
+# overhangs, monotonic and narrow solid fill (issue 14)
+
+
+def _fin_and_bar_stl(path):
+    """A 20 × 10 × 1 mm base with a 1.2 mm fin and a 2 mm bar, 16 mm long and 4 mm tall, on it."""
+    from holeopt.mesh import save_stl
+    from tests.fixtures.parts import box as solid_box, to_triangles, union
+
+    part = union([solid_box((0, 0, 0), (20, 10, 1)), solid_box((2, 3, 1), (18, 4.2, 5)), solid_box((2, 6, 1), (18, 8, 5))])
+    save_stl(path, to_triangles(part))
+    return path
+
+
+UNIFORM_02 = ["--orient", "keep", "--layers", "uniform", "--layer-height", "0.2", "--first-layer", "0.2",
+              "--min-layer", "0.2", "--set", "print.first_layer_width=0.45"]
+
+PRUSA_INI = """layer_height = 0.2
+first_layer_height = 0.2
+perimeters = 2
+perimeter_generator = classic
+fill_density = 20%
+fill_pattern = rectilinear
+top_solid_layers = 4
+bottom_solid_layers = 3
+top_solid_min_thickness = 0
+bottom_solid_min_thickness = 0
+skirts = 1
+extrusion_width = 0.45
+first_layer_extrusion_width = 0.45
+nozzle_diameter = 0.4
+filament_diameter = 1.75
+bed_shape = 0x0,250x0,250x210,0x210
+"""
+
+
+def _ours(tmp_path, stl, name, *extra):
+    from plugin.cli import main
+
+    out = tmp_path / f"{name}.gcode"
+    assert main([str(stl), "-o", str(out), *UNIFORM_02, *extra]) == 0
+    return out
+
+
+def test_thin_fin_and_bar_are_filled(tmp_path):
+    """A 1.2 mm fin (one loop fits, its core was empty) and a 2 mm bar (two loops, a gap between):
+    by the independent bead rasteriser their must-be-solid area is filled as well as PrusaSlicer's
+    classic generator fills it, and far better than without gap fill and thin walls."""
+    from tests.reference.bead_raster import evaluate
+
+    stl = _fin_and_bar_stl(tmp_path / "fins.stl")
+    ours = evaluate(_ours(tmp_path, stl, "ours"), stl)
+    without = evaluate(_ours(tmp_path, stl, "without", "--set", "print.gap_fill=false", "--set", "print.thin_walls=false"), stl)
+    assert ours["narrow_mm2"] > 300  # the fin and the bar are the narrow regions
+    assert ours["gap_narrow"] < 0.02 and ours["gap_solid"] < 0.01
+    assert without["gap_narrow"] > 5 * ours["gap_narrow"]
+    assert ours["outside"] <= without["outside"] + 0.002  # no over-fill outside the part
+    text = (tmp_path / "ours.gcode").read_text()
+    assert ";TYPE:Gap fill" in text
+
+
+def test_thin_fin_and_bar_no_worse_than_prusaslicer(tmp_path):
+    import subprocess
+
+    from tests.conftest import require_program
+    from tests.reference.bead_raster import evaluate
+
+    exe = require_program("prusa-slicer")
+    stl = _fin_and_bar_stl(tmp_path / "fins.stl")
+    ini = tmp_path / "q.ini"
+    ini.write_text(PRUSA_INI)
+    theirs_path = tmp_path / "prusa.gcode"
+    datadir = tmp_path / "datadir"
+    datadir.mkdir()
+    run = subprocess.run([exe, "--datadir", str(datadir), "--export-gcode", "--load", str(ini), str(stl), "--output",
+                          str(theirs_path)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    ours = evaluate(_ours(tmp_path, stl, "ours"), stl)
+    theirs = evaluate(theirs_path, stl)
+    assert ours["gap_narrow"] <= theirs["gap_narrow"] + 0.003, (ours["gap_narrow"], theirs["gap_narrow"])
+    assert ours["gap_solid"] <= theirs["gap_solid"] + 0.003, (ours["gap_solid"], theirs["gap_solid"])
+
+
+def _segment_angles(paths):
+    """(directions in degrees 0–180, lengths) of every segment of `paths`."""
+    seg = [np.diff(p.points, axis=0) for p in paths]
+    d = np.vstack(seg) if seg else np.zeros((0, 2))
+    return np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 180.0, np.hypot(*d.T)
+
+
+def test_bridge_over_a_5mm_gap_runs_across_as_round_beads():
+    # two 4 mm pillars 5 mm apart (x 4..9), a deck from z = 3 on; the slot runs along y, 10 mm long
+    pillars = mp(box(0, 0, 4, 10), box(9, 0, 13, 10))
+    deck = mp(box(0, 0, 13, 10))
+    n_low, n = 15, 20
+    polys = [pillars] * n_low + [deck] * (n - n_low)
+    heights = np.full(n, 0.2)
+    params = RegionParams()
+    layers = plan_layers(polys, np.cumsum(heights), heights, params)
+    bridge = paths_of(layers[n_low], "bridge_infill")
+    assert bridge
+    angle, length = _segment_angles(bridge)
+    mids = np.vstack([0.5 * (p.points[1:] + p.points[:-1]) for p in bridge])
+    over = (mids[:, 0] > 4.5) & (mids[:, 0] < 8.5)
+    across = (angle[over] < 5.0) | (angle[over] > 175.0)  # perpendicular to the slot: along x
+    assert length[over][across].sum() >= 0.99 * length[over].sum()
+    assert all(p.width == pytest.approx(params.nozzle_diameter * math.sqrt(params.bridge_flow_ratio)) for p in bridge)
+    # the lines reach onto both pillars (anchored on both sides)
+    xs = np.vstack([p.points for p in bridge])[:, 0]
+    assert xs.min() < 4.0 - 0.5 and xs.max() > 9.0 + 0.5
+
+
+def test_bridge_fan_and_round_bead_in_the_gcode():
+    from gcodegen.profile import load_profile
+    from gcodegen.toolpath import LayerPaths, Path
+    from gcodegen.writer import write_gcode
+
+    prof = load_profile("prusa_mk3s", "pla", overrides=["cooling.bridge_fan_speed=50", "cooling.disable_fan_first_layers=0"])
+    line = np.array([[10.0, 10.0], [20.0, 10.0]])
+    layer = LayerPaths(0, 0.2, 0.2, [Path("solid_infill", line, False, 0.45), Path("bridge_infill", line + [0, 1], False, 0.4),
+                                     Path("solid_infill", line + [0, 2], False, 0.45)])
+    text = write_gcode([layer], prof, (0.0, 0.0))
+    body = text[text.index(";TYPE:Solid infill"):]
+    bridge = body.index(";TYPE:Bridge infill")
+    back = body.index(";TYPE:Solid infill", bridge)
+    assert bridge < body.index("M106 S128") < body.index("G1 X", bridge) < back < body.index("M106 S255", back)
+    # the bridge's E is that of a round 0.4 mm bead: π 0.4² / 4 per mm over the filament's section
+    moves = [line for line in body[bridge:back].splitlines() if line.startswith("G1 X")]
+    e = float(moves[0].split("E")[1].split()[0])
+    assert e / 10.0 == pytest.approx((math.pi * 0.4**2 / 4) / (math.pi * 1.75**2 / 4), rel=2e-3)
+
+
+def test_internal_bridge_over_sparse_infill_crosses_the_lines_below():
+    polys, tops, heights = uniform(box(0, 0, 20, 20), n=30)
+    params = RegionParams()
+    layers = plan_layers(polys, tops, heights, params)
+    first_skin = next(i for i, layer in enumerate(layers) if i > 5 and paths_of(layer, "internal_bridge_infill"))
+    assert paths_of(layers[first_skin - 1], "internal_infill")  # it rests on sparse infill
+    assert not paths_of(layers[first_skin - 1], "internal_bridge_infill")
+    sparse_angle, sparse_len = _segment_angles(paths_of(layers[first_skin - 1], "internal_infill"))
+    bridge_angle, bridge_len = _segment_angles(paths_of(layers[first_skin], "internal_bridge_infill"))
+    main_sparse = sparse_angle[np.argmax(sparse_len)]
+    main_bridge = bridge_angle[np.argmax(bridge_len)]
+    assert abs(((main_bridge - main_sparse) % 180.0) - 90.0) < 1.0
+    assert layers[first_skin].z_top > tops[-1] - params.top_thickness - 0.2  # the lowest layer of the top skin
+
+
+def test_overhang_perimeter_on_a_60_degree_overhang(tmp_path):
+    # a 10 × 10 mm column whose +x face leans out 60° from vertical from layer 5 on: 0.2 · tan 60° per layer
+    h = 0.2
+    n = 15
+    grow = h * math.tan(math.radians(60.0))
+    polys = [mp(box(0, 0, 10 + max(0, i - 4) * grow, 10)) for i in range(n)]
+    heights = np.full(n, h)
+    layers = plan_layers(polys, np.cumsum(heights), heights)
+    over = [p for layer in layers[6:] for p in paths_of(layer, "overhang_perimeter")]
+    assert over and all(0.5 < p.overhang <= 1.0 for p in over)
+    for layer in layers[6:]:
+        right = 10 + (layer.index - 4) * grow
+        pts = vertices(paths_of(layer, "overhang_perimeter"))
+        assert len(pts) and np.all(pts[:, 0] > right - 1.0)  # only on the leaning face
+    assert not any(paths_of(layer, "overhang_perimeter") for layer in layers[:5])
+    from gcodegen.profile import load_profile
+    from gcodegen.writer import write_gcode
+
+    prof = load_profile("prusa_mk3s", "pla", overrides=["cooling.min_layer_time=0"])
+    text = write_gcode(layers, prof, (50.0, 50.0))
+    feeds: dict[str, set] = {}
+    kind, feed = None, None
+    for line in text.splitlines():
+        if line.startswith(";TYPE:"):
+            kind = line[6:]
+        elif line.startswith("G1 ") and " F" in line:
+            feed = int(line.split(" F")[1].split()[0])
+        if line.startswith("G1 X") and " E" in line and kind:
+            feeds.setdefault(kind, set()).add(feed)
+    assert feeds["Overhang perimeter"] == {int(round(prof.speeds.overhang_perimeter * 60))}  # all wholly over air
+    assert int(round(prof.speeds.external_perimeter * 60)) in feeds["External perimeter"]
+
+
+def test_top_surface_is_monotonic():
+    polys, tops, heights = uniform(box(0, 0, 20, 20).difference(Point(10, 10).buffer(3)), n=10)
+    layers = plan_layers(polys, tops, heights, RegionParams())
+    for layer in (layers[-1], layers[0]):
+        kind = "top_solid_infill" if layer is layers[-1] else "solid_infill"
+        lines = [p for p in paths_of(layer, kind) if not p.closed]
+        assert len(lines) > 3
+        angle, length = _segment_angles(lines)
+        main = math.radians(angle[np.argmax(length)])
+        normal = np.array([-math.sin(main), math.cos(main)])
+        # each path's position across the lines, in print order: never going back
+        across = [(p.points @ normal).mean() for p in lines]
+        steps = np.diff(across)
+        assert np.all(steps >= -1e-6) or np.all(steps <= 1e-6)
+
+
+def test_narrow_solid_ring_is_concentric():
+    # a nut-trap-like floor: an annulus 2.1 mm wide around a 3 mm hole, three solid layers; with one
+    # perimeter its solid fill is under three beads across
+    ring = Point(0, 0).buffer(3.6, quad_segs=32).difference(Point(0, 0).buffer(1.5, quad_segs=32))
+    polys, tops, heights = uniform(ring, n=3)
+    layers = plan_layers(polys, tops, heights, RegionParams(perimeters=1))
+    solid = paths_of(layers[0], "solid_infill")
+    assert solid and all(p.closed for p in solid)  # loops around the hole, no stubs across the ring
+    radii = [np.hypot(*p.points.T) for p in solid]
+    assert all(r.max() - r.min() < 0.05 for r in radii)  # concentric with the hole
+
+
+def test_gap_fill_is_deterministic_and_keeps_hole_walls():
+    from gcodegen.profile import load_profile
+    from gcodegen.writer import write_gcode
+
+    part = box(0, 0, 20, 10).difference(Point(5, 5).buffer(1.5, quad_segs=32)).union(box(20, 4, 30, 5.2))
+    polys, tops, heights = uniform(part, n=5)
+    prof = load_profile("prusa_mk3s", "pla")
+    with_fill = plan_layers(polys, tops, heights, RegionParams())
+    without = plan_layers(polys, tops, heights, RegionParams(gap_fill=False, thin_walls=False))
+    assert write_gcode(with_fill, prof, (50.0, 50.0)) == write_gcode(plan_layers(polys, tops, heights, RegionParams()), prof,
+                                                                     (50.0, 50.0))
+    assert any(p.kind in ("gap_fill", "thin_wall") for layer in with_fill for p in layer.paths)
+    for a, b in zip(with_fill, without):  # the loops (around the hole too) are the same with and without
+        loops_a = [p.points for p in a.paths if p.kind in ("external_perimeter", "perimeter")]
+        loops_b = [p.points for p in b.paths if p.kind in ("external_perimeter", "perimeter")]
+        assert len(loops_a) == len(loops_b)
+        assert all(np.array_equal(x, y) for x, y in zip(sorted(loops_a, key=len), sorted(loops_b, key=len)))
