@@ -9,7 +9,10 @@ Two steps, so the build time can be estimated on the body before the header (whi
 `write_gcode(...)` does all of it in one call (and writes atomically when given a path).
 
 Extrusion: E per mm of path = stadium cross-section ((w − h)·h + π(h/2)²) × extrusion multiplier /
-filament cross-section, with w the path width and h the layer's own height. Coordinates are machine
+filament cross-section, with w the path width and h the layer's own height; bridges (toolpath.ROUND_KINDS)
+are round beads of diameter w (π w²/4); a path with per-point widths (gap fill, thin walls) gets each
+segment's E from the mean of its two ends' widths. The fan runs at cooling.bridge_fan_speed while
+bridges print. Coordinates are machine
 coordinates (part XY + bed_offset). Numbers: X/Y/Z 3 decimals, E 5 decimals, F integer mm/min, never "-0.000".
 Output is a pure function of the inputs (no dates), so the same inputs give the same bytes.
 """
@@ -470,6 +473,10 @@ def _checked_points(path: Path) -> np.ndarray:
         raise ValueError(f"path points must be (N, 2), got {pts.shape}")
     if not (path.width > 0 and math.isfinite(path.width)):
         raise ValueError(f"path width must be > 0, got {path.width}")
+    if path.widths is not None:
+        w = np.asarray(path.widths, dtype=np.float64)
+        if w.shape != (len(pts),) or not np.all(np.isfinite(w) & (w > 0)):
+            raise ValueError(f"path widths must be ({len(pts)},) finite values > 0, got shape {w.shape}")
     return pts
 
 
