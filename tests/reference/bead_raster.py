@@ -326,11 +326,14 @@ def compare_layer(beads: Beads, outline, skin, shift: np.ndarray, grid: float = 
 def register(layers: list[Beads], tris: np.ndarray, mids: np.ndarray, shift: np.ndarray, grid: float = GRID,
              reach: float = 0.3) -> np.ndarray:
     """The XY shift (2,) of the G-code against the STL, refined from `shift` (the bounding-box centres'):
-    the whole-pixel offset within ±`reach` mm that puts the least bead area outside the slice, on
-    the layers at a quarter, half and three quarters of the height. (A slicer's extrusions need not be
-    symmetric about the part's centre: gap fill on one side only moves their bounding box.)"""
+    the offset within ±`reach` mm that puts the least bead area outside the slice, on the layers at a
+    quarter, half and three quarters of the height: whole pixels first (the bead raster moved over
+    the slice's), then each axis to a quarter pixel (the beads rasterised again). (A slicer's
+    extrusions need not be symmetric about the part's centre: gap fill on one side only moves their
+    bounding box.)"""
     n = int(round(reach / grid))
     scores = np.zeros((2 * n + 1, 2 * n + 1))
+    frames = []
     for k in sorted({len(layers) // 4, len(layers) // 2, (3 * len(layers)) // 4}):
         outline = section(tris, float(mids[k]))
         if outline.is_empty:
@@ -338,16 +341,31 @@ def register(layers: list[Beads], tris: np.ndarray, mids: np.ndarray, shift: np.
         x0, y0, x1, y1 = outline.bounds
         x0, y0 = math.floor((x0 - 1.0) / grid) * grid, math.floor((y0 - 1.0) / grid) * grid
         nx, ny = int((x1 + 1.0 - x0) / grid) + 1, int((y1 + 1.0 - y0) / grid) + 1
+        outside = ~_mask(outline, x0, y0, nx, ny, grid)
+        frames.append((layers[k], outside, x0, y0, nx, ny))
         moved = Beads(0.0, 0.0, layers[k].segments - shift, layers[k].widths, layers[k].path)
         beads = coverage(moved, x0, y0, nx, ny, grid) > 0
-        outside = ~_mask(outline, x0, y0, nx, ny, grid)
         for a in range(-n, n + 1):  # bead raster moved by (a, b) pixels: beads[j - b, i - a]
             for b in range(-n, n + 1):
                 src = beads[max(0, -b): ny - max(0, b), max(0, -a): nx - max(0, a)]
                 dst = outside[max(0, b): ny - max(0, -b), max(0, a): nx - max(0, -a)]
                 scores[b + n, a + n] += np.count_nonzero(src & dst)
     b, a = np.unravel_index(int(np.argmin(scores)), scores.shape)
-    return shift - grid * np.array([a - n, b - n])
+    best = shift - grid * np.array([a - n, b - n])
+
+    def outside_area(candidate: np.ndarray) -> int:
+        total = 0
+        for beads, outside, x0, y0, nx, ny in frames:
+            moved = Beads(0.0, 0.0, beads.segments - candidate, beads.widths, beads.path)
+            total += int(np.count_nonzero((coverage(moved, x0, y0, nx, ny, grid) > 0) & outside))
+        return total
+
+    for axis in (0, 1):
+        step = np.zeros(2)
+        step[axis] = grid / 4.0
+        trials = [best + k * step for k in (-2, -1, 0, 1, 2)]
+        best = trials[int(np.argmin([outside_area(t) for t in trials]))]
+    return best
 
 
 def evaluate(gcode_path, stl_path, top: float = 0.8, bottom: float = 0.6, layer_step: int = 1,
