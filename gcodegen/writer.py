@@ -143,6 +143,11 @@ def stadium_area(width: float, height: float) -> float:
     return (width - height) * height + math.pi * (height / 2.0) ** 2
 
 
+def round_bead_footprint(diameter: float, height: float) -> float:
+    """Width of the stadium bead of height `height` with the volume of a round bead of `diameter`, mm."""
+    return (math.pi * diameter**2 / 4.0 - math.pi * (height / 2.0) ** 2) / height + height
+
+
 def filament_area(profile: Profile) -> float:
     d = profile.printer.filament_diameter
     return math.pi * d * d / 4.0
@@ -917,21 +922,43 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if types[pp.kind] != last_type:
             em.line(f";TYPE:{types[pp.kind]}")
             last_type = types[pp.kind]
-        if prusa and pp.width != last_width:
-            em.line(f";WIDTH:{fmt_num(pp.width)}")
-            last_width = pp.width
         fan = cool.bridge_fan_speed if pp.kind in ROUND_KINDS else cool.fan_speed
         if em.fan_layer is not None and li >= em.fan_layer and fan != em.fan:
             em.line(fan_gcode(fan))
             em.fan = fan
-        shape = "round" if pp.kind in ROUND_KINDS else "stadium"
         if pp.widths is not None:
-            em.extrude(pp.pts, pp.seg, e_per_mm(pp.widths, h, profile), _feed(float(speed)))
+            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile), _feed(float(speed)), prusa, last_width)
             continue
+        shape = "round" if pp.kind in ROUND_KINDS else "stadium"
+        # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
+        # squashes to where it lands), so viewers and the twin see the material it lays
+        shown = pp.width if shape == "stadium" else round_bead_footprint(pp.width, h)
+        if prusa and shown != last_width:
+            em.line(f";WIDTH:{fmt_num(shown)}")
+            last_width = shown
         if (pp.width, shape) not in epm:
             epm[(pp.width, shape)] = e_per_mm(pp.width, h, profile, shape)
         em.extrude(pp.pts, pp.seg, epm[(pp.width, shape)], _feed(float(speed)))
     return seconds, was_slowed
+
+
+def _extrude_variable(em: _Emitter, pp: _PreparedPath, epm: np.ndarray, feed: int, prusa: bool,
+                      last_width: float | None) -> float | None:
+    """A variable-width path: E per segment from `epm` (k,); in PrusaSlicer style one ;WIDTH: comment per
+    run of segments of the same width to 0.01 mm (as PrusaSlicer writes its gap fill), so viewers and
+    the twin see each run's width. Returns the last ;WIDTH: written."""
+    if not prusa:
+        em.extrude(pp.pts, pp.seg, epm, feed)
+        return last_width
+    rounded = np.round(pp.widths, 2)
+    bounds = np.r_[0, np.flatnonzero(np.diff(rounded)) + 1, len(rounded)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        width = float(pp.widths[a:b].mean())
+        if width != last_width:
+            em.line(f";WIDTH:{fmt_num(width, 3)}")
+            last_width = width
+        em.extrude(pp.pts[a : b + 1], pp.seg[a:b], epm[a:b], feed)
+    return last_width
 
 
 # ---------------------------------------------------------------------------------------------

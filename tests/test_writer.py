@@ -17,8 +17,10 @@ from gcodegen.writer import (
     CURA_TYPES,
     PRUSA_TYPES,
     assemble,
+    fmt_num,
     format_duration,
     render_body,
+    round_bead_footprint,
     stadium_area,
     write_gcode,
 )
@@ -116,7 +118,8 @@ def test_e_per_mm_is_the_bead_formula_for_every_kind(relative, height):
     seen = set()
     for m in moves:
         if m["de"] > 0 and m["xy"] > 0 and m["layer"] == 1:
-            kind = next(k for k in KINDS if PRUSA_TYPES[k] == m["type"] and abs(widths[k] - m["width"]) < 1e-9)
+            shown = {k: round_bead_footprint(w, height) if k in ROUND_KINDS else w for k, w in widths.items()}
+            kind = next(k for k in KINDS if PRUSA_TYPES[k] == m["type"] and abs(float(fmt_num(shown[k])) - m["width"]) < 1e-9)
             area = math.pi * widths[kind] ** 2 / 4 if kind in ROUND_KINDS else stadium_area(widths[kind], height)
             expected = area * 0.95 / area_f
             assert m["height"] == pytest.approx(height)
@@ -513,3 +516,21 @@ def test_one_version_in_the_header_the_package_and_the_cura_plugin():
     with open(plugin_json, encoding="utf-8") as f:
         plugin_version = json.load(f)["version"]
     assert generator_version() == version("stl2gcode") == plugin_version
+
+
+def test_variable_width_path_gets_e_per_segment_and_width_comments():
+    """A gap-fill path with per-point widths: each segment's E is the stadium of the mean of its two
+    ends' widths; ;WIDTH: comments follow the runs; constant-width paths are untouched."""
+    prof = profile("prusa_mk3s", "pla", "printer.relative_e=true")
+    pts = np.array([[0.0, 0.0], [4.0, 0.0], [8.0, 0.0], [12.0, 0.0]])
+    widths = np.array([0.2, 0.4, 0.4, 0.8])
+    layer = LayerPaths(1, 0.4, 0.2, [Path("gap_fill", pts, False, float(widths.mean()), widths=widths)])
+    text = write_gcode([LayerPaths(0, 0.2, 0.2, [Path("perimeter", SQUARE, True, 0.45)]), layer], prof, OFFSET)
+    body = text[text.index(";TYPE:Gap fill"):]
+    es = [float(line.split("E")[1].split()[0]) for line in body.splitlines() if line.startswith("G1 X") and " E" in line][:3]
+    area_f = math.pi * 1.75**2 / 4
+    expected = [stadium_area(w, 0.2) * 4.0 / area_f for w in (0.3, 0.4, 0.6)]
+    assert es == pytest.approx(expected, abs=2e-5)
+    assert [line for line in body.splitlines() if line.startswith(";WIDTH:")][:3] == [";WIDTH:0.3", ";WIDTH:0.4", ";WIDTH:0.6"]
+    with pytest.raises(ValueError, match="widths"):
+        write_gcode([LayerPaths(0, 0.2, 0.2, [Path("gap_fill", pts, False, 0.4, widths=widths[:3])])], prof, OFFSET)
