@@ -1108,7 +1108,7 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
                 region, index, z, bridge_w + BRIDGE_EXTRA_SPACING)
         else:
             width = solid_w
-            region, narrow = _split_narrow(region, solid_spacing)
+            region, narrow = _split_narrow(region, solid_spacing, params.infill_overlap * (solid_spacing + solid_w) / 2.0)
             for ring in narrow:
                 items.append(_Item(kind, ring, True, width))
             ordered = params.top_bottom_pattern == "monotonic" and (kind == "top_solid_infill" or index == 0)
@@ -1121,11 +1121,13 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
     return items
 
 
-def _split_narrow(region: MultiPolygon, spacing: float) -> tuple[MultiPolygon, list[np.ndarray]]:
+def _split_narrow(region: MultiPolygon, spacing: float, overlap: float = 0.0) -> tuple[MultiPolygon, list[np.ndarray]]:
     """(the pieces of a solid centreline region at least NARROW_SOLID_BEADS beads across, closed
     concentric loops filling the narrower ones). A narrow piece (a nut trap's floor, a ring around a
-    hole) gets its outline as a loop and insets `spacing` apart until nothing is left, so its beads
-    follow its walls instead of crossing it in short stubs."""
+    hole) gets loops `spacing` apart until nothing is left, so its beads follow its walls instead of
+    crossing it in short stubs. The first loop is `overlap` mm inside the piece's outline: the
+    region reaches into the perimeters by the infill overlap (for line ends to anchor), which a
+    loop running all along them does not need; there it would only crowd the perimeters."""
     parts = shapely.get_parts(region)
     if len(parts) == 0:
         return region, []
@@ -1135,6 +1137,8 @@ def _split_narrow(region: MultiPolygon, spacing: float) -> tuple[MultiPolygon, l
         return region, []
     rings: list[np.ndarray] = []
     paths = _geom_paths(MultiPolygon(list(parts[narrow])))
+    if overlap > 0:
+        paths = _offset_paths(paths, -overlap, pyclipper.JT_ROUND)
     for _ in range(int(NARROW_SOLID_BEADS) + 1):
         if not paths:
             break
