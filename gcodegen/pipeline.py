@@ -94,6 +94,7 @@ def region_params(profile: Profile) -> RegionParams:
         gap_fill_min_width=float(pr.gap_fill_min_width),
         bridge_flow_ratio=float(pr.bridge_flow_ratio),
         top_bottom_pattern=str(pr.top_bottom_pattern),
+        narrow_solid_fill=str(pr.narrow_solid_fill),
     )
 
 

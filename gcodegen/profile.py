@@ -154,6 +154,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "gap_fill_min_width": ("float", 0.15, Range(0.0, 6.0, "mm")),
         "bridge_flow_ratio": ("float", 1.0, Range(0.1, 2.0)),
         "top_bottom_pattern": ("str", "monotonic", None),
+        "narrow_solid_fill": ("str", "lines", None),
         "seam": ("str", "aligned", None),
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
         "first_layer_width": ("float", 0.5, Range(0.05, 6.0, "mm")),

@@ -44,7 +44,9 @@ rest `solid_infill`; the remaining infill area is sparse `internal_infill` at `i
 kept in a sliding window (two-stack aggregate), about three shapely intersections per layer
 whatever the number of layers in the thickness. Solid infill is rectilinear at the bead spacing,
 ±infill_angle alternating by layer; top skins and layer 0 monotonic (gcodegen.infill.Monotonic,
-printed in their order); solid pieces under NARROW_SOLID_BEADS beads across concentric loops.
+printed in their order); with narrow_solid_fill = "concentric", solid pieces under
+NARROW_SOLID_BEADS beads across are concentric loops (off by default: on the CSG fixtures the twin
+measured the holes of trestle and gearbox 2-7 % worse with them).
 Bridges are round beads (diameter nozzle · √bridge_flow_ratio), each piece turned across its
 shortest anchored span (gcodegen.infill.bridge_angle, as PrusaSlicer's BridgeDetector); internal
 bridges cross the sparse lines below.
@@ -127,6 +129,7 @@ CORNER_ANGLE = math.radians(30.0)
 
 SEAMS = ("aligned", "nearest", "rear")
 TOP_BOTTOM_PATTERNS = ("monotonic", "rectilinear")
+NARROW_SOLID_FILLS = ("lines", "concentric")
 #: after an island's loops, its paths of these kinds in this order
 INFILL_ORDER = ("thin_wall", "gap_fill", "internal_infill", "solid_infill", "internal_bridge_infill", "bridge_infill",
                 "top_solid_infill")
@@ -171,6 +174,8 @@ class RegionParams:
         bridge_flow_ratio: 1.0, bridges are round beads of diameter nozzle · sqrt(ratio).
         top_bottom_pattern: "monotonic" (lines printed in order across the surface) | "rectilinear"
             (zig-zags) for top skins and the bottom of the part.
+        narrow_solid_fill: "lines" (as wide pieces) | "concentric" (loops along the walls of solid
+            pieces under NARROW_SOLID_BEADS beads across, e.g. nut-trap floors).
     """
 
     nozzle_diameter: float = 0.4
@@ -203,6 +208,7 @@ class RegionParams:
     gap_fill_min_width: float = 0.15
     bridge_flow_ratio: float = 1.0
     top_bottom_pattern: str = "monotonic"
+    narrow_solid_fill: str = "lines"
 
     def __post_init__(self) -> None:
         for name in ("nozzle_diameter", "extrusion_width", "external_perimeter_width", "first_layer_width",
@@ -221,6 +227,8 @@ class RegionParams:
             raise UserError(f"infill_pattern '{self.infill_pattern}': use one of {', '.join(PATTERNS)}")
         if self.seam not in SEAMS:
             raise UserError(f"seam '{self.seam}': use one of {', '.join(SEAMS)}")
+        if self.narrow_solid_fill not in NARROW_SOLID_FILLS:
+            raise UserError(f"narrow_solid_fill '{self.narrow_solid_fill}': use one of {', '.join(NARROW_SOLID_FILLS)}")
         if self.top_bottom_pattern not in TOP_BOTTOM_PATTERNS:
             raise UserError(f"top_bottom_pattern '{self.top_bottom_pattern}': use one of {', '.join(TOP_BOTTOM_PATTERNS)}")
         if not 0.0 <= self.gap_fill_min_width < self.nozzle_diameter * GAP_MAX_NOZZLES:
@@ -1075,8 +1083,8 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
 
     Bridges are round beads of diameter nozzle · sqrt(bridge_flow_ratio), BRIDGE_EXTRA_SPACING
     apart, each piece turned across its shortest anchored span (infill.bridge_angle); internal
-    bridges cross the sparse lines below them. Solid pieces under NARROW_SOLID_BEADS beads across
-    are concentric loops (`_split_narrow`). Top skins (and the skin of layer 0) are monotonic when
+    bridges cross the sparse lines below them. With narrow_solid_fill "concentric", solid pieces
+    under NARROW_SOLID_BEADS beads across are concentric loops (`_split_narrow`). Top skins (and the skin of layer 0) are monotonic when
     top_bottom_pattern says so; their lines keep their order (`ordered`)."""
     _, _, solid_w, sparse_w = shell.widths
     items: list[_Item] = []
@@ -1108,7 +1116,9 @@ def _infill_items(index: int, z: float, height: float, shell: _Shell, classes: d
                 region, index, z, bridge_w + BRIDGE_EXTRA_SPACING)
         else:
             width = solid_w
-            region, narrow = _split_narrow(region, solid_spacing, params.infill_overlap * (solid_spacing + solid_w) / 2.0)
+            narrow = []
+            if params.narrow_solid_fill == "concentric":
+                region, narrow = _split_narrow(region, solid_spacing, params.infill_overlap * (solid_spacing + solid_w) / 2.0)
             for ring in narrow:
                 items.append(_Item(kind, ring, True, width))
             ordered = params.top_bottom_pattern == "monotonic" and (kind == "top_solid_infill" or index == 0)

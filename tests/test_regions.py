@@ -718,7 +718,7 @@ def test_narrow_solid_ring_is_concentric():
     # perimeter its solid fill is under three beads across
     ring = Point(0, 0).buffer(3.6, quad_segs=32).difference(Point(0, 0).buffer(1.5, quad_segs=32))
     polys, tops, heights = uniform(ring, n=3)
-    layers = plan_layers(polys, tops, heights, RegionParams(perimeters=1))
+    layers = plan_layers(polys, tops, heights, RegionParams(perimeters=1, narrow_solid_fill="concentric"))
     solid = paths_of(layers[0], "solid_infill")
     assert solid and all(p.closed for p in solid)  # loops around the hole, no stubs across the ring
     radii = [np.hypot(*p.points.T) for p in solid]
