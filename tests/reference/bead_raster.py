@@ -39,6 +39,7 @@ GRID = 0.025  # mm per pixel
 BAND = 0.85  # mm, two perimeters
 NARROW = 1.8  # mm, regions narrower than this
 SMALL_HOLE = 5.0  # mm, holes under this across
+EDGE_TOLERANCE = 0.001  # mm a bead's edge may be short of a pixel centre (G-code's 3 decimals, E's 5)
 SKIP_TYPES = ("skirt", "brim", "custom")  # ;TYPE: names (lower case, any part) that are not the part
 
 _WORD = re.compile(r"([GMXYZEF])(-?\d*\.?\d+)")
@@ -162,6 +163,13 @@ def section(tris: np.ndarray, z: float):
     return shapely.make_valid(shapely.build_area(shapely.node(lines)))
 
 
+def _grid_origin(lo: float, grid: float) -> float:
+    """First pixel centre, 1 mm below `lo`, half a pixel off the grid's multiples: walls at round
+    coordinates (most parts' flat faces) would otherwise run through a row of pixel centres, and a
+    bead whose edge is on the wall would cover them or not by its E's last digit."""
+    return math.floor((lo - 1.0) / grid) * grid + grid / 2.0
+
+
 def _mask(geom, x0: float, y0: float, nx: int, ny: int, grid: float = GRID) -> np.ndarray:
     """(ny, nx) bool: pixel centres (x0 + i·grid, y0 + j·grid) inside `geom` (even-odd scanline fill of all
     its rings at once)."""
@@ -232,7 +240,7 @@ def coverage(beads: Beads, x0: float, y0: float, nx: int, ny: int, grid: float =
             ll = (ab**2).sum(axis=1)
             t = np.clip(((px - a[:, 0]) * ab[:, 0] + (py - a[:, 1]) * ab[:, 1]) / np.maximum(ll, 1e-18), 0.0, 1.0)
             dx, dy = px - (a[:, 0] + t * ab[:, 0]), py - (a[:, 1] + t * ab[:, 1])
-            inside = dx * dx + dy * dy <= r[k] ** 2
+            inside = dx * dx + dy * dy <= (r[k] + EDGE_TOLERANCE) ** 2
             pixel, owner = iy[inside] * nx + ix[inside], pid[k][inside]
             # path ids never decrease along the segments (file order), so the last write is the highest
             # id and the last write of the reversed arrays the lowest (no ufunc.at, 10x faster)
@@ -304,7 +312,7 @@ def compare_layer(beads: Beads, outline, skin, shift: np.ndarray, grid: float = 
     are moved by -shift into the STL frame."""
     moved = Beads(beads.z, beads.height, beads.segments - shift, beads.widths, beads.path)
     x0, y0, x1, y1 = outline.bounds
-    x0, y0 = math.floor((x0 - 1.0) / grid) * grid, math.floor((y0 - 1.0) / grid) * grid
+    x0, y0 = _grid_origin(x0, grid), _grid_origin(y0, grid)
     nx, ny = int((x1 + 1.0 - x0) / grid) + 1, int((y1 + 1.0 - y0) / grid) + 1
     count = coverage(moved, x0, y0, nx, ny, grid)
     inside = _mask(outline, x0, y0, nx, ny, grid)
@@ -339,7 +347,7 @@ def register(layers: list[Beads], tris: np.ndarray, mids: np.ndarray, shift: np.
         if outline.is_empty:
             continue
         x0, y0, x1, y1 = outline.bounds
-        x0, y0 = math.floor((x0 - 1.0) / grid) * grid, math.floor((y0 - 1.0) / grid) * grid
+        x0, y0 = _grid_origin(x0, grid), _grid_origin(y0, grid)
         nx, ny = int((x1 + 1.0 - x0) / grid) + 1, int((y1 + 1.0 - y0) / grid) + 1
         outside = ~_mask(outline, x0, y0, nx, ny, grid)
         frames.append((layers[k], outside, x0, y0, nx, ny))
