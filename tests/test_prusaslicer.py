@@ -580,6 +580,7 @@ def test_prusaslicer_keeps_its_gcode_when_the_script_fails(tmp_path, plate_stl):
 VIEWER_COLOURS = {
     "Perimeter": (255, 230, 77),
     "External perimeter": (255, 125, 56),
+    "Overhang perimeter": (31, 31, 255),
     "Internal infill": (176, 48, 41),
     "Solid infill": (150, 84, 204),
     "Top solid infill": (240, 64, 64),
