@@ -126,6 +126,8 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "support": ("float", 50.0, SPEED),
         "skirt": ("float", 30.0, SPEED),
         "bridge": ("float", 25.0, SPEED),
+        "gap_fill": ("float", 40.0, SPEED),
+        "overhang_perimeter": ("float", 15.0, SPEED),
         "travel": ("float", 150.0, SPEED),
         "first_layer": ("float", 20.0, SPEED),
         "z": ("float", 10.0, SPEED),
@@ -145,12 +147,12 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
     },
     "cooling": {
         "fan_speed": ("float", 100.0, "0..100"),
+        "bridge_fan_speed": ("float", 100.0, "0..100"),
         "disable_fan_first_layers": ("int", 1, Range(0, 100_000)),
         "min_layer_time": ("float", 8.0, ">=0"),
         "min_print_speed": ("float", 10.0, SPEED),
         "min_fan_speed": ("float", 35.0, "0..100"),
         "fan_below_layer_time": ("float", 60.0, ">=0"),
-        "bridge_fan_speed": ("float", 100.0, "0..100"),
     },
     "print": {
         "perimeters": ("int", 2, Range(0, 100)),
@@ -160,6 +162,12 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "infill_pattern": ("str", "rectilinear", None),
         "infill_angle": ("float", 45.0, None),
         "external_perimeters_first": ("bool", False, None),
+        "gap_fill": ("bool", True, None),
+        "thin_walls": ("bool", True, None),
+        "gap_fill_min_width": ("float", 0.15, Range(0.0, 6.0, "mm")),
+        "bridge_flow_ratio": ("float", 1.0, Range(0.1, 2.0)),
+        "top_bottom_pattern": ("str", "monotonic", None),
+        "narrow_solid_fill": ("str", "lines", None),
         "seam": ("str", "aligned", None),
         "seam_gap": ("float", 15.0, "0..100"),
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),
@@ -890,6 +898,8 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(S, "skirt", num("support_material_speed"))  # PrusaSlicer prints skirt/brim at the support speed
     if has("bridge_speed"):
         put(S, "bridge", num("bridge_speed"))
+    if has("gap_fill_speed"):
+        put(S, "gap_fill", num("gap_fill_speed"))
     if has("travel_speed"):
         put(S, "travel", num("travel_speed"))
     if has("travel_speed_z") and num("travel_speed_z") > 0:
@@ -960,6 +970,14 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(PR, "infill_angle", num("fill_angle"))
     if has("external_perimeters_first"):
         put(PR, "external_perimeters_first", ini["external_perimeters_first"].strip() == "1")
+    if has("thin_walls"):
+        put(PR, "thin_walls", ini["thin_walls"].strip() == "1")
+    if has("gap_fill_enabled"):
+        put(PR, "gap_fill", ini["gap_fill_enabled"].strip() == "1")
+    if has("bridge_flow_ratio"):
+        put(PR, "bridge_flow_ratio", num("bridge_flow_ratio"))
+    if has("top_fill_pattern"):
+        put(PR, "top_bottom_pattern", "monotonic" if ini["top_fill_pattern"].strip().startswith("monotonic") else "rectilinear")
     if has("seam_position"):
         put(PR, "seam", ini["seam_position"].strip())
     for ours, keys in (("extrusion_width", ("extrusion_width", "perimeter_extrusion_width")), ("first_layer_width", ("first_layer_extrusion_width",))):

@@ -9,7 +9,10 @@ Two steps, so the build time can be estimated on the body before the header (whi
 `write_gcode(...)` does all of it in one call (and writes atomically when given a path).
 
 Extrusion: E per mm of path = stadium cross-section ((w − h)·h + π(h/2)²) × extrusion multiplier /
-filament cross-section, with w the path width and h the layer's own height. Coordinates are machine
+filament cross-section, with w the path width and h the layer's own height; bridges (toolpath.ROUND_KINDS)
+are round beads of diameter w (π w²/4); a path with per-point widths (gap fill, thin walls) gets each
+segment's E from the mean of its two ends' widths. The fan runs at cooling.bridge_fan_speed while
+bridges print. Coordinates are machine
 coordinates (part XY + bed_offset). Numbers: X/Y/Z 3 decimals, E 5 decimals, F integer mm/min, never "-0.000".
 Output is a pure function of the inputs (no dates unless printer.timestamp), so the same inputs give the
 same bytes.
@@ -53,7 +56,7 @@ from gcodegen.estimate import format_duration
 from gcodegen.gcode.flavors import Flavor, flavor
 from gcodegen.gcode.reader import GcodeItems, MoveBlock
 from gcodegen.profile import Profile, toml_literal
-from gcodegen.toolpath import KINDS, LayerPaths, Path
+from gcodegen.toolpath import KINDS, ROUND_KINDS, LayerPaths, Path
 from gcodegen.travel import LayerTravel, Travel, TravelCache, combing_inset, islands_of
 from holeopt.errors import UserError
 
@@ -67,8 +70,12 @@ PRUSA_TYPES = {
     "support_interface": "Support material interface",
     "perimeter": "Perimeter",
     "external_perimeter": "External perimeter",
+    "overhang_perimeter": "Overhang perimeter",
+    "thin_wall": "External perimeter",
+    "gap_fill": "Gap fill",
     "internal_infill": "Internal infill",
     "solid_infill": "Solid infill",
+    "internal_bridge_infill": "Bridge infill",
     "top_solid_infill": "Top solid infill",
     "bridge_infill": "Bridge infill",
 }
@@ -80,8 +87,12 @@ CURA_TYPES = {
     "support_interface": "SUPPORT-INTERFACE",
     "perimeter": "WALL-INNER",
     "external_perimeter": "WALL-OUTER",
+    "overhang_perimeter": "WALL-OUTER",
+    "thin_wall": "WALL-OUTER",
+    "gap_fill": "WALL-INNER",
     "internal_infill": "FILL",
     "solid_infill": "SKIN",
+    "internal_bridge_infill": "SKIN",
     "top_solid_infill": "SKIN",
     "bridge_infill": "SKIN",
 }
@@ -93,8 +104,12 @@ SPEED_KEYS = {
     "support_interface": "support",
     "perimeter": "perimeter",
     "external_perimeter": "external_perimeter",
+    "overhang_perimeter": "external_perimeter",  # slowed towards speeds.overhang_perimeter by the overhang
+    "thin_wall": "external_perimeter",
+    "gap_fill": "gap_fill",
     "internal_infill": "internal_infill",
     "solid_infill": "solid_infill",
+    "internal_bridge_infill": "bridge",
     "top_solid_infill": "top_solid_infill",
     "bridge_infill": "bridge",
 }
@@ -160,14 +175,24 @@ def stadium_area(width: float, height: float) -> float:
     return (width - height) * height + math.pi * (height / 2.0) ** 2
 
 
+def round_bead_footprint(diameter: float, height: float) -> float:
+    """Width of the stadium bead of height `height` with the volume of a round bead of `diameter`, mm."""
+    return (math.pi * diameter**2 / 4.0 - math.pi * (height / 2.0) ** 2) / height + height
+
+
 def filament_area(profile: Profile) -> float:
     d = profile.printer.filament_diameter
     return math.pi * d * d / 4.0
 
 
-def e_per_mm(width: float, height: float, profile: Profile) -> float:
-    """Filament length per mm of path for a line of `width` on a layer of `height`."""
-    area = stadium_area(width, height)
+def e_per_mm(width, height: float, profile: Profile, shape: str = "stadium"):
+    """Filament length per mm of path for a line of `width` (mm, or an array of widths) on a layer of
+    `height`; shape "round": a round bead of diameter `width` (bridges over air)."""
+    area = math.pi * np.square(width) / 4.0 if shape == "round" else stadium_area(width, height)
+    if np.ndim(width):
+        if np.any(np.asarray(width) <= 0) or height <= 0 or np.any(area <= 0):
+            raise ValueError(f"extrusion widths {np.min(width)}..{np.max(width)} on a {height} mm layer give no cross-section")
+        return area * profile.print.extrusion_multiplier / filament_area(profile)
     if width <= 0 or height <= 0 or area <= 0:
         raise ValueError(f"extrusion width {width} and layer height {height} give no cross-section")
     return area * profile.print.extrusion_multiplier / filament_area(profile)
@@ -576,6 +601,8 @@ class _PreparedPath:
     length: float
     speed: float  # mm/s, before slow-down
     closed: bool = False  # a loop (pts ends where it starts, unless a seam gap cut it short)
+    widths: np.ndarray | None = None  # (k,) segment widths of a variable-width path
+    overhang: float = 0.0
 
 
 def _checked_points(path: Path) -> np.ndarray:
@@ -587,6 +614,10 @@ def _checked_points(path: Path) -> np.ndarray:
         raise ValueError(f"path points must be (N, 2), got {pts.shape}")
     if not (path.width > 0 and math.isfinite(path.width)):
         raise ValueError(f"path width must be > 0, got {path.width}")
+    if path.widths is not None:
+        w = np.asarray(path.widths, dtype=np.float64)
+        if w.shape != (len(pts),) or not np.all(np.isfinite(w) & (w > 0)):
+            raise ValueError(f"path widths must be ({len(pts)},) finite values > 0, got shape {w.shape}")
     return pts
 
 
@@ -594,13 +625,19 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
     """The printable ones of `paths` in machine coordinates: rounded to what prints, closing point
     added to loops, points that print the same as the one before dropped. All paths of a layer in
     one vectorised pass; speeds are left at 0."""
-    pieces, owners = [], []
+    pieces, owners, point_widths = [], [], []
     for k, path in enumerate(paths):
         pts = _checked_points(path)
         if len(pts) == 0:
             continue
-        pieces.append(np.vstack([pts, pts[:1]]) if path.closed and len(pts) > 1 else pts)
+        closing = path.closed and len(pts) > 1
+        pieces.append(np.vstack([pts, pts[:1]]) if closing else pts)
         owners.append(k)
+        if path.widths is not None:
+            w = np.asarray(path.widths, dtype=np.float64).reshape(-1)
+            point_widths.append(np.r_[w, w[:1]] if closing else w)
+        else:
+            point_widths.append(np.full(len(pieces[-1]), np.nan))
     if not pieces:
         return []
     sizes = np.array([len(piece) for piece in pieces])
@@ -614,6 +651,7 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
     keep[starts] = True  # a path's first point is always printed
     kept_sizes = np.add.reduceat(keep, starts)
     every = every[keep]
+    every_w = np.concatenate(point_widths)[keep]
     seg_all = np.hypot(*np.diff(every, axis=0).T)  # seg_all[j] runs from every[j] to every[j + 1]
     out = []
     begin = 0
@@ -622,8 +660,12 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
         if size >= 2:
             path = paths[k]
             seg = seg_all[begin : end - 1]
+            widths = None
+            if path.widths is not None:
+                w = every_w[begin:end]
+                widths = 0.5 * (w[:-1] + w[1:])
             out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0,
-                                     bool(path.closed)))
+                                     bool(path.closed), widths, float(path.overhang)))
         begin = end
     return out
 
@@ -979,8 +1021,11 @@ def _prepare_row(lay: LayerPaths, li: int, offset: np.ndarray, profile: Profile)
     gap = profile.print.seam_gap / 100.0 * profile.printer.nozzle_diameter
     for pp in row:
         pp.speed = sp.first_layer if li == 0 else sp[SPEED_KEYS[pp.kind]]
-        if gap > 0 and pp.closed and pp.kind in _SEAM_GAP_KINDS:
+        if gap > 0 and pp.closed and pp.widths is None and pp.kind in _SEAM_GAP_KINDS:
             _cut_seam_gap(pp, gap)
+        if pp.kind == "overhang_perimeter" and li > 0:  # half the bead over air: as is; all of it: overhang speed
+            degree = min(max(2.0 * pp.overhang - 1.0, 0.0), 1.0)
+            pp.speed = min(pp.speed, pp.speed + (sp.overhang_perimeter - pp.speed) * degree)
     return row
 
 
@@ -1160,7 +1205,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     if not row:
         em.move_z(z)
     last_type = last_width = None
-    epm: dict[float, float] = {}  # filament mm per path mm, by width (the layer's height is one)
+    epm: dict[tuple[float, str], float] = {}  # filament mm per path mm, by width and shape (one layer height)
     in_object = False
     for pp, speed, (plan, retracting, hop) in zip(row, speeds, travels):
         if (pp.kind not in _NOT_THE_OBJECT) != in_object:
@@ -1177,20 +1222,46 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         em.move_z(z, "restore layer Z" if hop > 0 else "")
         em.unretract()
         if fan_on:
-            em.set_fan(cool.bridge_fan_speed if pp.kind == "bridge_infill" else layer_fan)
+            em.set_fan(cool.bridge_fan_speed if pp.kind in ROUND_KINDS else layer_fan)
         if types[pp.kind] != last_type:
             em.line(f";TYPE:{types[pp.kind]}")
             last_type = types[pp.kind]
-        if prusa and pp.width != last_width:
-            em.line(f";WIDTH:{fmt_num(pp.width)}")
-            last_width = pp.width
-        if pp.width not in epm:
-            epm[pp.width] = e_per_mm(pp.width, h, profile)
-        em.extrude(pp.pts, pp.seg, epm[pp.width], _feed(float(speed)))
+        if pp.widths is not None:
+            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile), _feed(float(speed)), prusa, last_width)
+            continue
+        shape = "round" if pp.kind in ROUND_KINDS else "stadium"
+        # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
+        # squashes to where it lands), so viewers and the twin see the material it lays
+        shown = pp.width if shape == "stadium" else round_bead_footprint(pp.width, h)
+        if prusa and shown != last_width:
+            em.line(f";WIDTH:{fmt_num(shown)}")
+            last_width = shown
+        if (pp.width, shape) not in epm:
+            epm[(pp.width, shape)] = e_per_mm(pp.width, h, profile, shape)
+        em.extrude(pp.pts, pp.seg, epm[(pp.width, shape)], _feed(float(speed)))
     if in_object:
         for line in object_stop_lines(profile, em.object_name):
             em.line(line)
     return seconds, was_slowed
+
+
+def _extrude_variable(em: _Emitter, pp: _PreparedPath, epm: np.ndarray, feed: int, prusa: bool,
+                      last_width: float | None) -> float | None:
+    """A variable-width path: E per segment from `epm` (k,); in PrusaSlicer style one ;WIDTH: comment per
+    run of segments of the same width to 0.01 mm (as PrusaSlicer writes its gap fill), so viewers and
+    the twin see each run's width. Returns the last ;WIDTH: written."""
+    if not prusa:
+        em.extrude(pp.pts, pp.seg, epm, feed)
+        return last_width
+    rounded = np.round(pp.widths, 2)
+    bounds = np.r_[0, np.flatnonzero(np.diff(rounded)) + 1, len(rounded)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        width = float(pp.widths[a:b].mean())
+        if width != last_width:
+            em.line(f";WIDTH:{fmt_num(width, 3)}")
+            last_width = width
+        em.extrude(pp.pts[a : b + 1], pp.seg[a:b], epm[a:b], feed)
+    return last_width
 
 
 # ---------------------------------------------------------------------------------------------
