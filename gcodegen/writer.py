@@ -1221,11 +1221,11 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
                 em.travel(x, y)
         em.move_z(z, "restore layer Z" if hop > 0 else "")
         em.unretract()
-        if fan_on:
-            em.set_fan(cool.bridge_fan_speed if pp.kind in ROUND_KINDS else layer_fan)
         if types[pp.kind] != last_type:
             em.line(f";TYPE:{types[pp.kind]}")
             last_type = types[pp.kind]
+        if fan_on:  # after the ;TYPE: line, as PrusaSlicer's bridge fan
+            em.set_fan(cool.bridge_fan_speed if pp.kind in ROUND_KINDS else layer_fan)
         if pp.widths is not None:
             last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile), _feed(float(speed)), prusa, last_width)
             continue
