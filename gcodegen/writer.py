@@ -25,6 +25,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from gcodegen.bead import e_per_mm, filament_area, stadium_area  # noqa: F401 (re-exported: callers import them from here)
 from gcodegen.estimate import GcodeItems, MoveBlock, format_duration
 from gcodegen.profile import Profile, toml_literal
 from gcodegen.toolpath import KINDS, LayerPaths, Path
@@ -123,22 +124,7 @@ def _feed(speed_mm_s: float) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-def stadium_area(width: float, height: float) -> float:
-    """Cross-section of an extruded line, mm²: a rectangle (w − h)·h with half-discs of diameter h."""
-    return (width - height) * height + math.pi * (height / 2.0) ** 2
-
-
-def filament_area(profile: Profile) -> float:
-    d = profile.printer.filament_diameter
-    return math.pi * d * d / 4.0
-
-
-def e_per_mm(width: float, height: float, profile: Profile) -> float:
-    """Filament length per mm of path for a line of `width` on a layer of `height`."""
-    area = stadium_area(width, height)
-    if width <= 0 or height <= 0 or area <= 0:
-        raise ValueError(f"extrusion width {width} and layer height {height} give no cross-section")
-    return area * profile.print.extrusion_multiplier / filament_area(profile)
+# the bead cross-section model lives in gcodegen.bead (one model for the writer, the twin, the estimator)
 
 
 # ---------------------------------------------------------------------------------------------

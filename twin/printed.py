@@ -5,10 +5,14 @@ Model (what the twin assumes about a real print):
   height the file's ``;HEIGHT:`` (median over the layer) or, without it, the gap to the previous
   layer's top (the first layer: its z). The layer occupies the slab (top − height, top].
 - A bead is the Minkowski sum of the path with a disc of diameter w (round caps and joins), w from
-  ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section
-  (w − h)·h + π(h/2)² = E·filament_area / length, solved for w.
-- The slab's material is the union of the layer's beads, the same through the slab's height (a prism):
-  the bulge of real beads is ignored, so a vertical wall is exactly the bead's edge.
+  ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section of `gcodegen.bead`
+  (the one bead model), E·filament_area / length = (w − h)·h + π(h/2)², solved for w.
+- ``regions[i]``, the union of the layer's beads at their full width w, is the layer's outline at its
+  mid-height (the beads' bulge): what a pin touches. The stadium's free sides are rounded, so over the
+  slab's height a free wall lies on average `gcodegen.bead.mean_recess(h)` = (h/2)(1 − π/4) behind it:
+  ``effective(i)`` is the region eroded by that much — the layer as a prism of the same volume at every
+  free wall (neighbouring beads stay fused: the union is eroded, not each bead). Volumes of material and
+  of voids are measured on `effective`, pins and radial deviations on `regions`.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from gcodegen.bead import mean_recess, width_from_area
 from twin.gcode_reader import Toolpaths
 
 
@@ -59,6 +64,14 @@ class PrintedSolid:
         """Printed volume, mm³ (sum of region area × layer height)."""
         return float(sum(r.area * h for r, h in zip(self.regions, self.heights)))
 
+    def effective(self, i: int):
+        """Layer i's region as the prism of the stadium beads' volume: `regions[i]` eroded by mean_recess(h)."""
+        cache = self.__dict__.setdefault("_effective", {})
+        if i not in cache:
+            region = self.regions[i]
+            cache[i] = region if region.is_empty else shapely.buffer(region, -float(mean_recess(float(self.heights[i]))), quad_segs=8)
+        return cache[i]
+
 
 def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tops (L,), heights (L,), layer index of each move (N,)) — see the module docstring."""
@@ -78,8 +91,7 @@ def bead_widths(paths: Toolpaths, heights_per_move: np.ndarray) -> np.ndarray:
     """(N,) bead width: ``;WIDTH:`` where given, else from the stadium cross-section of the extruded volume."""
     length = np.maximum(paths.lengths, 1e-9)
     area = paths.e * paths.filament_area / length
-    h = heights_per_move
-    from_e = area / h + h * (1.0 - np.pi / 4.0)
+    from_e = width_from_area(area, heights_per_move, "stadium")
     width = np.where(np.isnan(paths.width), from_e, paths.width)
     return np.clip(width, 0.02, None)
 
