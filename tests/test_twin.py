@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from holeopt.errors import UserError
+from gcodegen.bead import mean_recess
 from twin import add_arguments, format_table, measure_holes, parse_gcode, reconstruct, run_twin, staircase_error_area, twin_report
 
 FIL_AREA = np.pi * 1.75 ** 2 / 4
@@ -30,14 +31,15 @@ def _emit(lines, pts, w, h, width_comments=True):
         lines.append(f"G1 X{x1:.5f} Y{y1:.5f} E{e:.6f}")
 
 
-def vertical_hole_gcode(r=4.0, w=0.45, h=0.2, layers=25, rings=4, segs=256, width_comments=True):
+def vertical_hole_gcode(r=4.0, w=0.45, h=0.2, layers=25, rings=4, segs=256, width_comments=True, gap=0.0):
+    """Rings of width w around a hole of radius r (touching; `gap` mm between the first and the second)."""
     lines = ["; synthetic vertical hole", "G90", "M83", "G28"]
     z = 0.0
     for _ in range(layers):
         z = round(z + h, 6)
         lines += [";LAYER_CHANGE", f";Z:{z}", f";HEIGHT:{h}" if width_comments else ";", f"G0 Z{z}", ";TYPE:Perimeter"]
         for k in range(rings):
-            rad = r + w / 2 + k * w
+            rad = r + w / 2 + k * w + (gap if k else 0.0)
             t = np.linspace(0, 2 * np.pi, segs + 1)
             _emit(lines, list(zip(100 + rad * np.cos(t), 100 + rad * np.sin(t))), w, h, width_comments)
     return "\n".join(lines) + "\n"
@@ -87,13 +89,25 @@ def test_vertical_hole_only_perimeter_error():
     assert abs(res.d_fit - 2 * r) < 0.02
     assert res.dev_max < 0.02
     assert res.ve_wve == 0.0
-    assert res.vol_error < 0.05 and res.open_fraction == 0.0
+    assert res.pin_diameter == pytest.approx(2 * r, abs=0.01)
+    # the stadium bead: the free wall lies on average (h/2)(1 − π/4) behind the bulge, so even a perfectly
+    # placed vertical wall leaves that much void open to the hole (and it grows with h)
+    assert res.vol_inside < 1e-6 and res.open_fraction == 0.0
+    assert res.vol_error == pytest.approx(2 * np.pi * r * mean_recess(0.2) * 5.0, rel=0.01)
+    # a 0.1 mm gap between the first and the second ring: a sealed void behind the wall, not hole error
+    touching = measure_holes(solid, [[100, 100, 2.5]], [[0, 0, 1]], [2 * r], [5.0], annulus=0.7)[0]
+    gapped = measure_holes(reconstruct(parse_gcode(vertical_hole_gcode(r=r, w=w, gap=0.1))), [[100, 100, 2.5]], [[0, 0, 1]], [2 * r], [5.0],
+                           annulus=0.7)[0]
+    slit = 2 * np.pi * (r + w + 0.05) * (0.1 + 2 * mean_recess(0.2)) * 5.0
+    assert gapped.vol_sealed == pytest.approx(touching.vol_sealed + slit, rel=0.05)
+    assert gapped.vol_error == pytest.approx(res.vol_error, rel=1e-6)
     # a ring printed 0.1 mm too far in (e.g. no width compensation): the twin sees a 0.2 mm smaller hole
     tight = reconstruct(parse_gcode(vertical_hole_gcode(r=r - 0.1, w=w)))
     res2 = measure_holes(tight, [[100, 100, 2.5]], [[0, 0, 1]], [2 * r], [5.0])[0]
     assert abs(res2.d_inscribed - (2 * r - 0.2)) < 0.02
     assert abs(res2.dev_mean + 0.1) < 0.01
-    assert res2.vol_inside == pytest.approx(np.pi * (r ** 2 - (r - 0.1) ** 2) * 5.0, rel=0.02)
+    assert res2.vol_inside == pytest.approx(np.pi * (r ** 2 - (r - 0.1 + mean_recess(0.2)) ** 2) * 5.0, rel=0.02)
+    assert res2.pin_diameter == pytest.approx(2 * r - 0.2, abs=0.01)
 
 
 def test_horizontal_hole_matches_analytic_staircase():
@@ -101,10 +115,12 @@ def test_horizontal_hole_matches_analytic_staircase():
     heights = [0.2] + [0.1, 0.2, 0.3] * 26  # 15.8 mm tall
     text, bottoms, tops = horizontal_hole_gcode(r=r, zc=zc, heights=heights)
     solid = reconstruct(parse_gcode(text))
-    res = measure_holes(solid, [[0, 0, zc]], [[0, 1, 0]], [2 * r], [depth], stations=5)[0]
-    expected = staircase_error_area(r, bottoms, tops, zc) * depth
+    res = measure_holes(solid, [[0, 0, zc]], [[0, 1, 0]], [2 * r], [depth])[0]
+    expected = staircase_error_area(r, bottoms, tops, zc) * depth  # closed form, stadium recess at the free walls
     assert expected > 0.5
-    assert res.vol_error == pytest.approx(expected, rel=0.10)
+    assert res.vol_error == pytest.approx(expected, rel=0.01)
+    assert staircase_error_area(r, bottoms, tops, zc, recess=0.0) < expected  # the prism bead's staircase alone
+    assert res.layer_min == pytest.approx(0.1) and res.layer_max == pytest.approx(0.3)
     assert res.tilt_deg == pytest.approx(90.0)
     assert res.ve_wve == pytest.approx(2 * r * 0.2 * depth, rel=0.1)  # mean layer height 0.2
     # the staircase leaves the hole nearly its size across (layers sliced at mid-height)
@@ -145,9 +161,9 @@ def test_cli_with_summary(tmp_path, capsys):
     args = parser.parse_args([str(g), "--summary", str(tmp_path / "s.json"), "--json", str(tmp_path / "out.json")])
     assert run_twin(args) == 0
     out = capsys.readouterr().out
-    assert "bore" in out and "Ø inscr" in out
+    assert "bore" in out and "pin Ø" in out
     doc = json.loads((tmp_path / "out.json").read_text())
-    assert abs(doc["holes"][0]["d_inscribed"] - 8.0) < 0.02
+    assert abs(doc["holes"][0]["d_inscribed"] - 8.0) < 0.02 and abs(doc["holes"][0]["pin_diameter"] - 8.0) < 0.02
 
 
 def _hole_block_stl(path):

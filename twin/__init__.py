@@ -18,12 +18,12 @@ import os
 import numpy as np
 
 from holeopt.errors import UserError
-from twin.fidelity import HoleFidelity, measure_holes, staircase_error_area
+from twin.fidelity import HoleFidelity, faceting_floor, measure_holes, staircase_error_area
 from twin.gcode_reader import Toolpaths, parse_gcode, read_gcode_file
 from twin.printed import PrintedSolid, reconstruct
 
 __all__ = [
-    "HoleFidelity", "PrintedSolid", "Toolpaths", "add_arguments", "format_table", "holes_from_summary",
+    "HoleFidelity", "PrintedSolid", "Toolpaths", "add_arguments", "faceting_floor", "format_table", "holes_from_summary",
     "measure_holes", "parse_gcode", "read_gcode_file", "reconstruct", "run_twin", "staircase_error_area", "twin_report",
 ]
 
@@ -82,7 +82,7 @@ def _windows(centers, axes, diameters, depths, annulus: float) -> np.ndarray:
 
 
 def twin_report(gcode_path: str, summary: dict | None = None, model_vertices=None, offset=None,
-                stations: int = 7, rays: int = 180, annulus: float = 0.5, filament_diameter: float | None = None) -> dict:
+                stations: int = 128, rays: int = 180, annulus: float = 0.5, filament_diameter: float | None = None) -> dict:
     """Reconstruct `gcode_path` and (with a summary) measure its holes; a JSON-ready dict."""
     paths = read_gcode_file(gcode_path, filament_diameter)
     report = {"gcode": gcode_path, "warnings": list(paths.warnings)}
@@ -131,7 +131,8 @@ def format_table(report: dict) -> str:
         lines.append(f"  warning: {w}")
     if "holes" in report:
         lines.append("")
-        head = f"{'hole':<10s}{'Ø design':>9s}{'Ø inscr':>9s}{'Ø fit':>9s}{'tilt°':>7s}{'dev max':>9s}{'dev mean':>9s}{'VE twin':>10s}{'VE wve':>10s}{'VE anal.':>10s}"
+        head = (f"{'hole':<10s}{'Ø design':>9s}{'pin Ø':>8s}{'tilt°':>7s}{'h mm':>11s}{'dev max':>9s}{'dev mean':>9s}"
+                f"{'in hole':>9s}{'open':>9s}{'error':>9s}{'sealed':>9s}{'VE wve':>9s}{'VE anal.':>9s}")
         lines.append(head)
         lines.append("-" * len(head))
 
@@ -139,14 +140,18 @@ def format_table(report: dict) -> str:
             return format(v, spec) if v is not None and v == v else "-".rjust(len(format(0.0, spec)))
 
         for h in report["holes"]:
-            lines.append(f"{h['name'][:10]:<10s}{f(h['diameter'], '9.3f')}{f(h['d_inscribed'], '9.3f')}{f(h['d_fit'], '9.3f')}"
-                         f"{f(h['tilt_deg'], '7.1f')}{f(h['dev_max'], '9.3f')}{f(h['dev_mean'], '9.3f')}"
-                         f"{f(h['vol_error'], '10.3f')}{f(h['ve_wve'], '10.3f')}{f(h['ve_summary'], '10.3f')}")
+            hr = "-" if h["layer_min"] is None else (f"{h['layer_min']:.2f}" if abs(h["layer_min"] - h["layer_max"]) < 5e-4
+                                                     else f"{h['layer_min']:.2f}–{h['layer_max']:.2f}")
+            lines.append(f"{h['name'][:10]:<10s}{f(h['diameter'], '9.3f')}{f(h['pin_diameter'], '8.3f')}{f(h['tilt_deg'], '7.1f')}"
+                         f"{hr:>11s}{f(h['dev_max'], '9.3f')}{f(h['dev_mean'], '9.3f')}{f(h['vol_inside'], '9.3f')}"
+                         f"{f(h['vol_open'], '9.3f')}{f(h['vol_error'], '9.3f')}{f(h['vol_sealed'], '9.3f')}"
+                         f"{f(h['ve_wve'], '9.3f')}{f(h['ve_summary'], '9.3f')}")
         t = report["total"]
-        lines.append(f"{'total':<10s}{'':>52s}{f(t['vol_error'], '10.3f')}{f(t['ve_wve'], '10.3f')}{f(t['ve_summary'], '10.3f')}")
-        lines.append("Ø in mm; dev = printed − design radius (mm); VE in mm³: twin = measured (material in the hole + void in a "
-                     f"{report['settings']['annulus']} mm annulus), wve = paper's model at the printed layer heights, "
-                     "anal. = the analysis' value")
+        lines.append(f"{'total':<10s}{'':>81s}{f(t['vol_error'], '9.3f')}{'':>9s}{f(t['ve_wve'], '9.3f')}{f(t['ve_summary'], '9.3f')}")
+        lines.append("Ø, h, dev in mm (dev = printed − design radius, slits under half a bead ignored); pin Ø = the largest pin that "
+                     "passes; volumes in mm³ (twin.fidelity): in hole = material inside the design cylinder, open = wall "
+                     f"material missing, open to the hole, within {report['settings']['annulus']} mm; error = in hole + open; "
+                     "sealed = voids behind the wall (not error); wve = the paper's model at the printed layers, anal. = the analysis' value")
     return "\n".join(lines)
 
 
@@ -155,7 +160,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--summary", metavar="RUN.json", help="holes and placement: `stl2gcode --summary` or `analyze --json` output")
     parser.add_argument("--model", metavar="PART.stl", help="the part, for the exact z placement of the holes")
     parser.add_argument("--offset", metavar="X,Y[,Z]", help="machine offset of the oriented part (default: the summary's gcode.offset)")
-    parser.add_argument("--stations", type=int, default=7, help="cross-sections per hole (default 7)")
+    parser.add_argument("--stations", type=int, default=128,
+                        help="most cross-sections per non-vertical hole, placed adaptively (default 128; vertical holes: one per layer)")
     parser.add_argument("--annulus", type=float, default=0.5, help="annulus outside the design radius counted for voids, mm (default 0.5)")
     parser.add_argument("--filament-diameter", type=float, default=None, help="mm (default: from the G-code, else 1.75)")
     parser.add_argument("--json", metavar="OUT.json", help="write the report as JSON")
@@ -181,8 +187,8 @@ def run_twin(args) -> int:
             assert 2 <= len(offset) <= 3
         except (ValueError, AssertionError):
             raise UserError(f"--offset {args.offset}: give X,Y or X,Y,Z in mm") from None
-    if args.stations < 1 or not args.annulus > 0:
-        raise UserError("--stations must be ≥ 1 and --annulus positive")
+    if args.stations < 3 or not args.annulus > 0:
+        raise UserError("--stations must be ≥ 3 and --annulus positive")
     vertices = None
     if args.model:
         from holeopt.mesh import load_stl

@@ -240,10 +240,10 @@ def machine_holes(case: Case, analysis) -> tuple[np.ndarray, np.ndarray]:
     return centres, axes
 
 
-def measure_case(case: Case, analysis, important: int | None, annulus: float = 0.5, stations: int = 7) -> None:
+def measure_case(case: Case, analysis, important: int | None, annulus: float = 0.5, stations: int = 128) -> None:
     """Rebuild the run's print with the twin, measure its holes, cut the section of fig. 14."""
     from plugin.report.figures import SectionPlane, mesh_section, printed_section, section_plane
-    from twin import measure_holes, parse_gcode, reconstruct
+    from twin import faceting_floor, measure_holes, parse_gcode, reconstruct
 
     paths = parse_gcode(case.result.text, source=case.key)
     centres, axes = machine_holes(case, analysis)
@@ -265,7 +265,10 @@ def measure_case(case: Case, analysis, important: int | None, annulus: float = 0
     windows.append(slab[None, :])
     solid = reconstruct(paths, np.concatenate(windows, axis=0))
     names = [h.name or f"CH{h.id}" for h in holes]
-    case.fidelity = measure_holes(solid, centres, axes, diameters, depths, names, case.hole_ve, stations, 180, annulus) if len(holes) else []
+    triangles = vertices[case.oriented.faces]
+    floors = [faceting_floor(triangles, c, a, d, L, annulus) for c, a, d, L in zip(centres, axes, diameters, depths)]
+    case.fidelity = (measure_holes(solid, centres, axes, diameters, depths, names, case.hole_ve, stations, 180, annulus, floors)
+                     if len(holes) else [])
     rects = printed_section(solid, plane, (float(lo[plane.horizontal]) - 5.0, float(hi[plane.horizontal]) + 5.0))
     segments = mesh_section(vertices, case.oriented.faces, plane)
     zoom = dev = ve = None
