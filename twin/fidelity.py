@@ -266,6 +266,10 @@ def _trapezoid_weights(t: np.ndarray, depth: float) -> np.ndarray:
     return np.diff(edges)
 
 
+#: slices of each half band with their own stadium recess, for the pin of a horizontal hole
+PIN_SLICES = 4
+
+
 class HorizontalCutter:
     """Cuts of a horizontal hole (axis ⊥ z), on whole arrays: each layer met by the disc of radius R is a
     band [v0, v1] of the cut (v = z − c_z), and its material along the cut's line a set of intervals in u,
@@ -292,9 +296,23 @@ class HorizontalCutter:
             kind: [shapely.clip_by_rect(get(li), lo[0], lo[1], hi[0], hi[1]) for li in self.layers]
             for kind, get in (("effective", solid.effective), ("full", solid.regions.__getitem__))
         }
+        # the stadium's rounded sides, for the pin: in the slice k·h/8 ≤ |ζ| < (k+1)·h/8 of a band the beads
+        # reach δ_k = h/2 − √((h/2)² − (k·h/8)²) less far than their bulge (the most material in the slice)
+        for k in range(1, PIN_SLICES):
+            self._regions[f"pin{k}"] = [
+                g if g.is_empty else shapely.buffer(g, -(h / 2.0) * (1.0 - np.sqrt(1.0 - (k / PIN_SLICES) ** 2)), quad_segs=8)
+                for g, h in zip(self._regions["full"], self.heights)]
 
     def cuts(self, ts, kind: str) -> list:
-        """Per station t (S,): (K, 4) boxes [u0, v0, u1, v1] of the `kind` ("effective" | "full") material."""
+        """Per station t (S,): (K, 4) boxes [u0, v0, u1, v1] of the `kind` material: "effective" (volumes),
+        "full" (the beads' bulge through the band) or "pin" (the bulge in the middle half of each band, the
+        rounded sides in its outer quarters)."""
+        if kind == "pin":
+            levels = [self.cuts(ts, "full")] + [self.cuts(ts, f"pin{k}") for k in range(1, PIN_SLICES)]
+            half = 0.5 / PIN_SLICES
+            return [np.concatenate([_band_part(level[i], 0.5 - (k + 1) * half, 0.5 - k * half) for k, level in enumerate(levels)]
+                                   + [_band_part(level[i], 0.5 + k * half, 0.5 + (k + 1) * half) for k, level in enumerate(levels)])
+                    for i in range(len(ts))]
         ts = np.asarray(ts, dtype=np.float64)
         p = self.center[None, :2] + ts[:, None] * self.axis[None, :2]
         e = self.e1[:2]
@@ -331,6 +349,17 @@ class HorizontalCutter:
             edges = edges[edges[:, 1] > edges[:, 0] + 1e-9]
             rows.append(np.column_stack([edges[:, 0], np.full(len(edges), v0), edges[:, 1], np.full(len(edges), v1), np.full(len(edges), j)]))
         return np.concatenate(rows) if rows else np.zeros((0, 5))
+
+
+def _band_part(boxes: np.ndarray, f0: float, f1: float) -> np.ndarray:
+    """The boxes (K, 4) cut to the fraction [f0, f1] of the height of their band."""
+    if not len(boxes):
+        return boxes
+    h = boxes[:, 3] - boxes[:, 1]
+    out = boxes.copy()
+    out[:, 1] = boxes[:, 1] + f0 * h
+    out[:, 3] = boxes[:, 1] + f1 * h
+    return out
 
 
 def _box_areas(boxes: np.ndarray, disc) -> np.ndarray:
@@ -551,7 +580,7 @@ def _horizontal_cuts(solid, center, a, depth, disc_r, disc_o, rays, width, stati
 
     ts, results = _adaptive_stations(cut_errors, depth, max(int(stations), 3), width / 2.0)
     arr = np.array(results, dtype=np.float64).reshape(-1, 3)
-    fulls = cutter.cuts(ts, "full")
+    fulls = cutter.cuts(ts, "pin")
     err = arr[:, 0] + arr[:, 1]
     profiles = [box_rays(fulls[k], outer, rays, width / 4.0) for k in _picks(err)]
     nearest = [_box_distance(f) for f in fulls if len(f)]
