@@ -170,6 +170,24 @@ def bed_placement(oriented: Mesh, profile: Profile) -> np.ndarray:
     return origin + bed / 2.0 - (lo[:2] + hi[:2]) / 2.0
 
 
+def without_empty_top(layers: Iterable) -> Iterator:
+    """The layers, less the empty ones (no paths) at the top of the print.
+
+    The last layers' mid-height slices of a part whose top is an edge or a point (a faceted cylinder
+    lying down, a ridge) are slivers too thin for a bead: printing them would be layer changes and a
+    z move with nothing extruded. Empty layers below a printed one are kept (the z sequence stays whole).
+    PrusaSlicer does the same (PrintObject::slice_volumes: "removing top empty layers").
+    """
+    held = []
+    for layer in layers:
+        if layer.paths:
+            yield from held
+            held.clear()
+            yield layer
+        else:
+            held.append(layer)
+
+
 def _advancing(items: Iterable, bar: Progress) -> Iterator:
     """`items`, advancing `bar` by one after each."""
     for item in items:
@@ -207,7 +225,7 @@ def make_gcode(
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
-        body = render_body(_advancing(layers, bar), profile, offset_xy, comment_style)
+        body = render_body(without_empty_top(_advancing(layers, bar)), profile, offset_xy, comment_style)
         limits = machine_limits(profile)
         estimate = estimate_gcode(body.items, limits, flavor=str(profile.printer.flavor))
         text = assemble(body, estimate.total_s, header_extra)

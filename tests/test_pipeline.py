@@ -161,3 +161,26 @@ def test_console_script_exit_code_and_no_traceback(tmp_path):
                             capture_output=True, text=True)
     assert result.returncode == 2
     assert result.stderr.startswith("stl2gcode: error:") and "Traceback" not in result.stderr
+
+
+def test_no_empty_layers_on_top_of_a_part_ending_in_an_edge():
+    """A hexagonal rod lying on a plate ends in an edge: the last layer's slice is a sliver no bead fits
+    in; the G-code stops at the last layer that prints something (as PrusaSlicer does), no empty layer
+    changes above it."""
+    import manifold3d
+
+    from gcodegen.pipeline import make_gcode
+    from gcodegen.profile import load_profile
+    from holeopt.analyze import AnalyzeOptions, analyze
+    from holeopt.mesh import mesh_from_triangles
+
+    rod = manifold3d.Manifold.cylinder(20.0, 5.0, 5.0, 6, True).rotate([0.0, 90.0, 0.0]).translate([0.0, 0.0, 5.0])
+    plate = manifold3d.Manifold.cube([20.0, 20.0, 2.0], True).translate([0.0, 0.0, 1.0])
+    solid = (rod + plate).to_mesh()
+    vertices, faces = np.asarray(solid.vert_properties)[:, :3], np.asarray(solid.tri_verts)
+    analysis = analyze(mesh_from_triangles(vertices[faces]), AnalyzeOptions(d_min=0.07, d_max=0.25, first_layer=0.2))
+    result = make_gcode(analysis.oriented, analysis.table, load_profile("prusa_mk3s", "pla"), None, progress=False)
+    layers = result.text.split(";LAYER_CHANGE")[1:]
+    extrusions = [len(re.findall(r"^G1 [XY][^\n;]*E", layer, re.M)) for layer in layers]
+    assert analysis.table.count == len(layers) + 1  # the table's last layer held nothing printable
+    assert result.layers == len(layers) and min(extrusions) > 0
