@@ -66,6 +66,20 @@ def mean_recess(height):
     return np.asarray(height) / 2.0 * ROUNDING if isinstance(height, np.ndarray) else height / 2.0 * ROUNDING
 
 
+def stadium_slices(count: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """The stadium's free side cut into `count` horizontal slices, for solids that stack layers as prisms.
+
+    Returns (edges (count + 1,), recess (count,)): slice k spans the fraction [edges[k], edges[k+1]] of the
+    layer's height from its bottom; in it the side lies on average recess[k]·h behind the bulge at w/2
+    (the slice holds exactly the stadium's volume). With ζ = (h/2)·sin φ the slices are equal steps in
+    φ ∈ (−π/2, π/2) — the steep ends of the round side get thin slices — and the recess δ = (h/2)(1 − cos φ)
+    integrates to ∫δ dζ = (h²/4)·[sin φ − φ/2 − sin(2φ)/4]. Σ thickness × recess = `mean_recess(h)` / h.
+    """
+    phi = np.linspace(-math.pi / 2.0, math.pi / 2.0, count + 1)
+    antiderivative = np.sin(phi) - phi / 2.0 - np.sin(2.0 * phi) / 4.0
+    return (1.0 + np.sin(phi)) / 2.0, np.diff(antiderivative) / (2.0 * np.diff(np.sin(phi)))
+
+
 def filament_cross_section(diameter: float) -> float:
     """Area of the filament, mm²."""
     return math.pi * diameter * diameter / 4.0

@@ -29,6 +29,9 @@ class AnalyzeOptions:
     layer_thickness: d of the WVE objective; d_min / d_max / cusp: layer limits and cusp threshold δmax;
     first_layer: first layer height (None: d_max clamped to the limits' default, see holeopt.layers);
     rest: "max" (the paper: the rest of the part at d_max) or "cusp"; seed: GA seed.
+    vertical_holes: "fine" — holes within 45° of vertical are printed at d_min over their z-range (their wall's
+    position depends on the layer height, which the cusp rule does not see; holeopt.layers.fine_hole_indices),
+    or "cusp" — the paper's cusp rule alone.
     orientation: None to choose one, or (θx, θy) in degrees to keep a given one.
     policy: how one is chosen — "printable" (a resting face the holes gain from clearly, else as
     shipped: holeopt.placement) or "holes-only" (the paper's WVE optimum over every direction).
@@ -45,6 +48,7 @@ class AnalyzeOptions:
     cusp: float = 0.1
     first_layer: float | None = None
     rest: str = "max"
+    vertical_holes: str = "fine"
     seed: int = 0
     orientation: tuple[float, float] | None = None
     policy: str = "printable"
@@ -136,6 +140,8 @@ def _oriented_stage(mesh: Mesh, holes: list[Hole], orientation: Orientation, opt
                     check_oriented=None) -> tuple:
     """(oriented, table, misaligned, cusp_all, cusp_holes, hole_ve, hole_ve_original) of `mesh` turned
     by `orientation.rotation`: the steps of `analyze` after the orientation search."""
+    if options.vertical_holes not in ("fine", "cusp"):
+        raise UserError(f"vertical_holes {options.vertical_holes!r}: choose 'fine' (near-vertical holes at d_min) or 'cusp'")
     oriented = mesh.transformed(orientation.rotation)
     if check_oriented is not None:
         check_oriented(oriented)
@@ -149,6 +155,8 @@ def _oriented_stage(mesh: Mesh, holes: list[Hole], orientation: Orientation, opt
         first_layer_height=options.first_layer,
         flat_heights=flat,
         rest=options.rest,
+        fine_holes=(layer_table.fine_hole_indices([h.axis for h in holes], orientation.rotation)
+                    if options.vertical_holes == "fine" and holes else ()),
     )
     cusp_all, cusp_holes = layer_table.cusp_heights(oriented, table, [h.facets for h in holes])
     groups = [h.facets for h in holes]

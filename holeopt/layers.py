@@ -427,6 +427,7 @@ def hole_aware_layers(
     first_layer_height: float | None = None,
     flat_heights: Sequence[float] | np.ndarray | None = None,
     rest: str = "max",
+    fine_holes: Sequence[int] = (),
 ) -> tuple[LayerTable, tuple]:
     """Hole-aware adaptive layer table (paper eqs. 30–33); see the module docstring for the method.
 
@@ -441,6 +442,10 @@ def hole_aware_layers(
         flat_heights: z of flat faces that must be layer boundaries (e.g. `flat_face_heights(mesh)`).
         rest: "max" — outside the holes' z-ranges every layer is d_max (the paper); "cusp" — the cusp
             rule over all (non-flat) facets applies there.
+        fine_holes: indices of holes printed at d_min over their whole z-range (`fine_hole_indices`: the
+            near-vertical ones). The cusp rule sees no staircase on a vertical wall, yet its position depends
+            on the layer height (the beads' rounded sides, gcodegen.bead.mean_recess): such a hole printed
+            thicker than d_min comes out worse than in a uniform d_min print.
 
     Returns:
         (table, misaligned): `LayerTable` (with `.report`, a `LayerReport`) and
@@ -491,6 +496,11 @@ def hole_aware_layers(
         if len(idx):
             ranges[i] = zlo[idx].min(), zhi[idx].max()
     all_hole = np.concatenate(hole_index) if hole_index else np.zeros(0, dtype=np.int64)
+    fine = [hole_index[i] for i in fine_holes if 0 <= i < len(hole_index)]
+    if fine:  # |n_z| raised to δ/d_min on their walls: the rule d·|n_z| ≤ δ then gives exactly d_min there
+        nz = nz.copy()
+        idx = np.concatenate(fine)
+        nz[idx] = np.maximum(nz[idx], cusp / d_min)
     hole_struct = _struct(zlo, zhi, nz, steep, all_hole)
     all_struct = _struct(zlo, zhi, nz, steep) if rest == "cusp" else None
     covered = _union([(a, b) for a, b in ranges if np.isfinite(a) and b > a])
@@ -546,6 +556,26 @@ def hole_aware_layers(
         first_layer_height=float(first),
     )
     return LayerTable.from_tops(tops, report), report.misaligned
+
+
+#: a hole whose axis is within this angle of the build direction is "near-vertical" (fine_hole_indices)
+FINE_HOLE_TILT_DEG = 45.0
+
+
+def fine_hole_indices(axes, rotation=np.eye(3), tilt_deg: float = FINE_HOLE_TILT_DEG) -> tuple[int, ...]:
+    """Indices of the holes whose axis (H, 3), turned by `rotation`, is within `tilt_deg` of vertical."""
+    a = np.asarray(axes, dtype=np.float64).reshape(-1, 3) @ np.asarray(rotation, dtype=np.float64).T
+    az = np.abs(a[:, 2]) / np.maximum(np.linalg.norm(a, axis=1), 1e-12)
+    return tuple(int(i) for i in np.flatnonzero(az >= math.cos(math.radians(tilt_deg))))
+
+
+def hole_layer_ranges(table: LayerTable, ranges) -> list[tuple[float, float] | None]:
+    """Per hole z-range (H, 2) the (min, max) height of the layers printed within it, None without layers."""
+    out = []
+    for lo, hi in np.asarray(ranges, dtype=np.float64).reshape(-1, 2):
+        inside = (table.tops > lo + 1e-9) & (table.bottoms < hi - 1e-9) if np.isfinite(lo) else np.zeros(table.count, bool)
+        out.append((float(table.heights[inside].min()), float(table.heights[inside].max())) if inside.any() else None)
+    return out
 
 
 def _nearest(sorted_values: np.ndarray, z: float) -> float:

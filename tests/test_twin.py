@@ -95,11 +95,10 @@ def test_vertical_hole_only_perimeter_error():
     assert res.vol_inside < 1e-6 and res.open_fraction == 0.0
     assert res.vol_error == pytest.approx(2 * np.pi * r * mean_recess(0.2) * 5.0, rel=0.01)
     # a 0.1 mm gap between the first and the second ring: a sealed void behind the wall, not hole error
-    touching = measure_holes(solid, [[100, 100, 2.5]], [[0, 0, 1]], [2 * r], [5.0], annulus=0.7)[0]
     gapped = measure_holes(reconstruct(parse_gcode(vertical_hole_gcode(r=r, w=w, gap=0.1))), [[100, 100, 2.5]], [[0, 0, 1]], [2 * r], [5.0],
                            annulus=0.7)[0]
     slit = 2 * np.pi * (r + w + 0.05) * (0.1 + 2 * mean_recess(0.2)) * 5.0
-    assert gapped.vol_sealed == pytest.approx(touching.vol_sealed + slit, rel=0.05)
+    assert gapped.vol_sealed == pytest.approx(slit, rel=0.03)
     assert gapped.vol_error == pytest.approx(res.vol_error, rel=1e-6)
     # a ring printed 0.1 mm too far in (e.g. no width compensation): the twin sees a 0.2 mm smaller hole
     tight = reconstruct(parse_gcode(vertical_hole_gcode(r=r - 0.1, w=w)))
@@ -110,16 +109,50 @@ def test_vertical_hole_only_perimeter_error():
     assert res2.pin_diameter == pytest.approx(2 * r - 0.2, abs=0.01)
 
 
+def stadium_staircase(radius, bottoms, tops, zc, samples=20000):
+    """Error area per unit length of a horizontal hole printed with stadium beads, by brute force: at height z
+    in a layer the printed void is w(z_m) + h/2 − √((h/2)² − ζ²) wide each side (ζ from the mid-height)."""
+    total = 0.0
+    f = (np.arange(samples) + 0.5) / samples
+    for b, t in zip(bottoms, tops):
+        z = b + f * (t - b)
+        zm, h = (b + t) / 2, t - b
+        w = np.sqrt(np.clip(radius ** 2 - (z - zc) ** 2, 0, None))
+        if abs(zm - zc) >= radius:
+            total += float(np.sum(2 * w) * h / samples)
+            continue
+        c = np.sqrt(radius ** 2 - (zm - zc) ** 2) + h / 2 - np.sqrt(np.clip(h * h / 4 - (z - zm) ** 2, 0, None))
+        total += float(np.sum(2 * np.abs(w - c)) * h / samples)
+    return total
+
+
+def test_staircase_closed_form_is_the_integral():
+    heights = [0.2] + [0.1, 0.2, 0.3] * 26
+    tops = np.cumsum(heights)
+    bottoms = tops - np.array(heights)
+    f = (np.arange(20000) + 0.5) / 20000
+    for recess in (0.0, 0.03):
+        brute = 0.0
+        for b, t in zip(bottoms, tops):
+            z, zm = b + f * (t - b), (b + t) / 2
+            w = np.sqrt(np.clip(16 - (z - 8) ** 2, 0, None))
+            c = np.sqrt(16 - (zm - 8) ** 2) + recess if abs(zm - 8) < 4 else 0.0
+            brute += float(np.sum(2 * np.abs(w - c)) * (t - b) / 20000)
+        assert staircase_error_area(4.0, bottoms, tops, 8.0, recess=recess) == pytest.approx(brute, rel=1e-5)
+
+
 def test_horizontal_hole_matches_analytic_staircase():
     r, zc, depth = 4.0, 8.0, 10.0
     heights = [0.2] + [0.1, 0.2, 0.3] * 26  # 15.8 mm tall
     text, bottoms, tops = horizontal_hole_gcode(r=r, zc=zc, heights=heights)
     solid = reconstruct(parse_gcode(text))
     res = measure_holes(solid, [[0, 0, zc]], [[0, 1, 0]], [2 * r], [depth])[0]
-    expected = staircase_error_area(r, bottoms, tops, zc) * depth  # closed form, stadium recess at the free walls
+    expected = stadium_staircase(r, bottoms, tops, zc) * depth
     assert expected > 0.5
     assert res.vol_error == pytest.approx(expected, rel=0.01)
-    assert staircase_error_area(r, bottoms, tops, zc, recess=0.0) < expected  # the prism bead's staircase alone
+    # the closed form with the stadium's mean recess is close; the prism bead's staircase alone is less
+    assert staircase_error_area(r, bottoms, tops, zc) * depth == pytest.approx(expected, rel=0.03)
+    assert staircase_error_area(r, bottoms, tops, zc, recess=0.0) * depth < 0.95 * expected
     assert res.layer_min == pytest.approx(0.1) and res.layer_max == pytest.approx(0.3)
     assert res.tilt_deg == pytest.approx(90.0)
     assert res.ve_wve == pytest.approx(2 * r * 0.2 * depth, rel=0.1)  # mean layer height 0.2

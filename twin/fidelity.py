@@ -3,8 +3,9 @@
 For a hole (axis point c, unit axis a, design radius r, depth L, all in machine coordinates) the twin
 cuts the printed solid with planes perpendicular to a at stations c + t·a, |t| < L/2, densely:
 
-- a vertical hole (axis within float noise of z): one section per layer the hole's depth meets, at the
-  layer's mid-height, weighted by the part of the layer inside the depth — exact for the prism layers;
+- a vertical hole (axis within float noise of z): one section per stadium slice of each layer the hole's
+  depth meets, weighted by the part of the slice inside the depth — exact for the sliced layers (layers
+  printed alike are measured once);
 - any other hole: `stations` sections at most, placed adaptively — a coarse grid, then intervals whose
   two ends differ by more than 2 % of the largest error area (or in their material) are halved, down to
   0.01 mm — and integrated over the cells between the midpoints of neighbouring stations; the ends are inset by 1e-3 mm.
@@ -14,9 +15,9 @@ e2·z = s = sin of the axis tilt from vertical), the plane point (u, v) has z = 
 the band of v over its slab and, inside it, the pre-image of its XY region. A vertical hole's cut is one
 layer's region; a horizontal hole's cut is a stack of rectangles (the staircase).
 
-The bead model is `gcodegen.bead`'s stadium (see twin.printed): volumes are measured on the layers'
-`effective` regions (free walls at the stadium's mean recess), the pin and the radial deviation on the
-full-width `regions` (the beads' bulge, what a pin touches).
+The bead model is `gcodegen.bead`'s stadium (see twin.printed): volumes and the pin are measured on the
+layers' stadium slices (thin prisms following the beads' rounded sides: a vertical hole gets one cut per
+slice of every layer), the radial deviation on the full-width `regions` (the beads' bulge).
 
 Measured about the design axis (the origin of each cut), inside the disc of radius R = r + annulus:
 
@@ -41,13 +42,14 @@ Measured about the design axis (the origin of each cut), inside the disc of radi
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import shapely
 from shapely import affinity
 
-from twin.printed import PrintedSolid
+from twin.printed import SLICE_EDGES, SLICES, PrintedSolid
 
 
 @dataclass
@@ -108,57 +110,64 @@ def plane_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return e1, e2, float(e2[2])
 
 
-def section(solid: PrintedSolid, point: np.ndarray, axis: np.ndarray, radius: float, effective: bool = False):
+def slabs(solid: PrintedSolid, li: int, sliced: bool) -> list:
+    """[(z_lo, z_hi, region)] of layer li: the whole slab with its full-width region, or (sliced) the
+    SLICES thin slabs that follow the stadium's rounded sides (PrintedSolid.slice_region)."""
+    b, h = float(solid.bottoms[li]), float(solid.heights[li])
+    if not sliced:
+        return [(b, b + h, solid.regions[li])]
+    return [(b + SLICE_EDGES[k] * h, b + SLICE_EDGES[k + 1] * h, solid.slice_region(li, k)) for k in range(SLICES)]
+
+
+def section(solid: PrintedSolid, point: np.ndarray, axis: np.ndarray, radius: float, sliced: bool = False):
     """Printed material in the plane through `point` ⊥ `axis`, in plane coordinates (u, v), within |u|, |v| ≤ radius.
 
-    effective: cut the layers' `effective` regions (volumes) instead of their full-width `regions` (bulge).
+    sliced: cut the layers' stadium slices (volumes) instead of their full-width `regions` (the bulge).
     Returns (geometry, mean height of the layers met).
     """
-    region_of = solid.effective if effective else solid.regions.__getitem__
     p = np.asarray(point, dtype=np.float64)
     e1, e2, s = plane_basis(axis)
     if radius * s < 1e-4:  # within float noise of vertical: the plane stays inside one layer
         li = solid.layer_at(p[2])
         if li < 0:
             return shapely.Polygon(), float("nan")
-        g = shapely.clip_by_rect(region_of(li), p[0] - radius, p[1] - radius, p[0] + radius, p[1] + radius)
+        region = next((g for z0, z1, g in slabs(solid, li, sliced) if z0 < p[2] <= z1 + 1e-12), solid.regions[li])
+        g = shapely.clip_by_rect(region, p[0] - radius, p[1] - radius, p[0] + radius, p[1] + radius)
         return affinity.translate(g, -p[0], -p[1]), float(solid.heights[li])
     layers = solid.layers_between(p[2] - radius * s, p[2] + radius * s)
     pieces, hs = [], []
     m = np.array([[e1[0], e2[0]], [e1[1], e2[1]]])
     det = np.linalg.det(m)
     for li in layers:
-        v_lo = max(-radius, (solid.bottoms[li] - p[2]) / s)
-        v_hi = min(radius, (solid.tops[li] - p[2]) / s)
-        if v_hi <= v_lo:
-            continue
         hs.append(solid.heights[li])
-        region = region_of(li)
-        if region.is_empty:
-            continue
-        corners = np.array([[u, v] for u in (-radius, radius) for v in (v_lo, v_hi)])
-        xy = p[:2] + corners @ m.T
-        region = shapely.clip_by_rect(region, *xy.min(axis=0) - 1e-6, *xy.max(axis=0) + 1e-6)
-        if region.is_empty:
-            continue
-        if abs(det) > 1e-6:
-            inv = np.linalg.inv(m)
-            t = -inv @ p[:2]
-            g = affinity.affine_transform(region, [inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1], t[0], t[1]])
-            pieces.append(shapely.intersection(g, shapely.box(-radius, v_lo, radius, v_hi)))
-        else:  # horizontal axis: the plane meets the slab along one XY line; material = intervals × band
-            line = shapely.LineString([p[:2] - radius * e1[:2], p[:2] + radius * e1[:2]])
-            parts = shapely.get_parts(shapely.intersection(line, region))
-            parts = parts[(shapely.get_type_id(parts) == 1) & ~shapely.is_empty(parts)]
-            if not len(parts):
+        for z0, z1, region in slabs(solid, li, sliced):
+            v_lo = max(-radius, (z0 - p[2]) / s)
+            v_hi = min(radius, (z1 - p[2]) / s)
+            if v_hi <= v_lo or region.is_empty:
                 continue
-            cs, which = shapely.get_coordinates(parts, return_index=True)
-            u = (cs - p[:2]) @ e1[:2]
-            u0 = np.full(len(parts), np.inf)
-            u1 = np.full(len(parts), -np.inf)
-            np.minimum.at(u0, which, u)
-            np.maximum.at(u1, which, u)
-            pieces.extend(shapely.box(u0, v_lo, u1, v_hi))
+            corners = np.array([[u, v] for u in (-radius, radius) for v in (v_lo, v_hi)])
+            xy = p[:2] + corners @ m.T
+            region = shapely.clip_by_rect(region, *xy.min(axis=0) - 1e-6, *xy.max(axis=0) + 1e-6)
+            if region.is_empty:
+                continue
+            if abs(det) > 1e-6:
+                inv = np.linalg.inv(m)
+                t = -inv @ p[:2]
+                g = affinity.affine_transform(region, [inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1], t[0], t[1]])
+                pieces.append(shapely.intersection(g, shapely.box(-radius, v_lo, radius, v_hi)))
+            else:  # horizontal axis: the plane meets the slab along one XY line; material = intervals × band
+                line = shapely.LineString([p[:2] - radius * e1[:2], p[:2] + radius * e1[:2]])
+                parts = shapely.get_parts(shapely.intersection(line, region))
+                parts = parts[(shapely.get_type_id(parts) == 1) & ~shapely.is_empty(parts)]
+                if not len(parts):
+                    continue
+                cs, which = shapely.get_coordinates(parts, return_index=True)
+                u = (cs - p[:2]) @ e1[:2]
+                u0 = np.full(len(parts), np.inf)
+                u1 = np.full(len(parts), -np.inf)
+                np.minimum.at(u0, which, u)
+                np.maximum.at(u1, which, u)
+                pieces.extend(shapely.box(u0, v_lo, u1, v_hi))
     geom = shapely.union_all(pieces) if pieces else shapely.Polygon()
     return geom, float(np.mean(hs)) if hs else float("nan")
 
@@ -225,14 +234,18 @@ def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 
 
 def _vertical_stations(solid: PrintedSolid, cz: float, depth: float):
-    """(t (S,), weight (S,), layer (S,)) — one cut per layer met by the depth, at its mid-height (t from the centre)."""
+    """(t (S,), weight (S,), layer (S,), slice (S,)) — one cut per stadium slice of every layer the depth
+    meets, at the slice's mid-height (t from the centre), weighted by the part of the slice inside the depth."""
     lo, hi = cz - depth / 2.0, cz + depth / 2.0
     layers = solid.layers_between(lo, hi)
-    b, t = solid.bottoms[layers], solid.tops[layers]
+    b = solid.bottoms[layers][:, None] + SLICE_EDGES[None, :-1] * solid.heights[layers][:, None]
+    t = solid.bottoms[layers][:, None] + SLICE_EDGES[None, 1:] * solid.heights[layers][:, None]
     weight = np.minimum(t, hi) - np.maximum(b, lo)
     keep = weight > 1e-9
     mid = np.clip((b + t) / 2.0, lo, hi)
-    return mid[keep] - cz, weight[keep], layers[keep]
+    layer = np.broadcast_to(layers[:, None], b.shape)
+    piece = np.broadcast_to(np.arange(SLICES)[None, :], b.shape)
+    return mid[keep] - cz, weight[keep], layer[keep], piece[keep]
 
 
 def _adaptive_stations(cut_errors, depth: float, budget: int, inset: float, resolution: float = 0.01):
@@ -266,16 +279,14 @@ def _trapezoid_weights(t: np.ndarray, depth: float) -> np.ndarray:
     return np.diff(edges)
 
 
-#: slices of each half band with their own stadium recess, for the pin of a horizontal hole
-PIN_SLICES = 4
-
-
 class HorizontalCutter:
     """Cuts of a horizontal hole (axis ⊥ z), on whole arrays: each layer met by the disc of radius R is a
-    band [v0, v1] of the cut (v = z − c_z), and its material along the cut's line a set of intervals in u,
-    so a cut is boxes (K, 4) [u0, v0, u1, v1] — the staircase, exactly.
+    band [v0, v1] of the cut (v = z − c_z) — or, sliced, SLICES thin bands following the stadium's rounded
+    sides — and its material along the cut's line a set of intervals in u, so a cut is boxes (K, 4)
+    [u0, v0, u1, v1]: the staircase, exactly.
 
-    bands: (B, 2) v ranges; heights (B,); layers (B,) their layer indices.
+    bands: (B, 2) v ranges of the sliced bands (the ones the volumes and the free space use); heights (L,)
+    the heights of the layers met.
     """
 
     def __init__(self, solid: PrintedSolid, center, axis, radius: float, depth: float):
@@ -285,88 +296,103 @@ class HorizontalCutter:
         self.radius = float(radius)
         cz = self.center[2]
         layers = solid.layers_between(cz - radius, cz + radius)
-        v0 = np.maximum(solid.bottoms[layers] - cz, -radius)
-        v1 = np.minimum(solid.tops[layers] - cz, radius)
-        keep = v1 > v0 + 1e-9
-        self.layers, self.bands, self.heights = layers[keep], np.stack([v0[keep], v1[keep]], axis=1), solid.heights[layers[keep]]
+        self.heights = solid.heights[layers]
         ends = self.center[:2] + np.array([-1.0, 1.0])[:, None] * (depth / 2.0) * self.axis[None, :2]
         lo = ends.min(axis=0) - radius - 1e-3
         hi = ends.max(axis=0) + radius + 1e-3
-        self._regions = {
-            kind: [shapely.clip_by_rect(get(li), lo[0], lo[1], hi[0], hi[1]) for li in self.layers]
-            for kind, get in (("effective", solid.effective), ("full", solid.regions.__getitem__))
-        }
-        # the stadium's rounded sides, for the pin: in the slice k·h/8 ≤ |ζ| < (k+1)·h/8 of a band the beads
-        # reach δ_k = h/2 − √((h/2)² − (k·h/8)²) less far than their bulge (the most material in the slice)
-        for k in range(1, PIN_SLICES):
-            self._regions[f"pin{k}"] = [
-                g if g.is_empty else shapely.buffer(g, -(h / 2.0) * (1.0 - np.sqrt(1.0 - (k / PIN_SLICES) ** 2)), quad_segs=8)
-                for g, h in zip(self._regions["full"], self.heights)]
+        self._pieces = {}
+        for kind, sliced in (("full", False), ("sliced", True)):
+            pieces = []
+            for li in layers:
+                for z0, z1, region in slabs(solid, li, sliced):
+                    v0, v1 = max(z0 - cz, -radius), min(z1 - cz, radius)
+                    if v1 > v0 + 1e-9:
+                        pieces.append((v0, v1, shapely.clip_by_rect(region, lo[0], lo[1], hi[0], hi[1])))
+            self._pieces[kind] = [(v0, v1, self._segments(region)) for v0, v1, region in pieces]
+        self.bands = np.array([(v0, v1) for v0, v1, _ in self._pieces["sliced"]], dtype=np.float64).reshape(-1, 2)
+
+    def _segments(self, region) -> np.ndarray:
+        """(M, 4) boundary segments [t0, u0, t1, u1] of a region in the cutter's frame (t along the axis, u along e1)."""
+        rings = shapely.get_rings(shapely.get_parts(region)) if not region.is_empty else []
+        if not len(rings):
+            return np.zeros((0, 4))
+        xy, ring = shapely.get_coordinates(rings, return_index=True)
+        same = ring[1:] == ring[:-1]
+        d = xy - self.center[:2]
+        t, u = d @ self.axis[:2], d @ self.e1[:2]
+        return np.stack([t[:-1][same], u[:-1][same], t[1:][same], u[1:][same]], axis=1)
 
     def cuts(self, ts, kind: str) -> list:
-        """Per station t (S,): (K, 4) boxes [u0, v0, u1, v1] of the `kind` material: "effective" (volumes),
-        "full" (the beads' bulge through the band) or "pin" (the bulge in the middle half of each band, the
-        rounded sides in its outer quarters)."""
-        if kind == "pin":
-            levels = [self.cuts(ts, "full")] + [self.cuts(ts, f"pin{k}") for k in range(1, PIN_SLICES)]
-            half = 0.5 / PIN_SLICES
-            return [np.concatenate([_band_part(level[i], 0.5 - (k + 1) * half, 0.5 - k * half) for k, level in enumerate(levels)]
-                                   + [_band_part(level[i], 0.5 + k * half, 0.5 + (k + 1) * half) for k, level in enumerate(levels)])
-                    for i in range(len(ts))]
+        """Per station t (S,): (K, 4) boxes [u0, v0, u1, v1] of the `kind` material: "sliced" (the stadium
+        slices: volumes, free space, the pin) or "full" (the beads' bulge through the layer: rays).
+
+        The cut's line at t meets each slab's region where it crosses the region's boundary: the crossings
+        (half-open in t, so a vertex is met once) sorted along u pair up into the inside intervals."""
         ts = np.asarray(ts, dtype=np.float64)
-        p = self.center[None, :2] + ts[:, None] * self.axis[None, :2]
-        e = self.e1[:2]
-        coords = np.stack([p - self.radius * e, p + self.radius * e], axis=1)
-        lines = shapely.linestrings(coords)
-        out = [[] for _ in ts]
-        for band, region in zip(self.bands, self._regions[kind]):
-            if region.is_empty:
+        R = self.radius
+        rows, owner = [], []
+        for v0, v1, seg in self._pieces[kind]:
+            if not len(seg):
                 continue
-            parts, station = shapely.get_parts(shapely.intersection(lines, region), return_index=True)
-            ok = (shapely.get_type_id(parts) == 1) & ~shapely.is_empty(parts)
-            parts, station = parts[ok], station[ok]
-            if not len(parts):
+            t0, u0, t1, u1 = seg[:, 0][None, :], seg[:, 1][None, :], seg[:, 2][None, :], seg[:, 3][None, :]
+            tt = ts[:, None]
+            hit = (t0 <= tt) != (t1 <= tt)
+            station, which = np.nonzero(hit)
+            if not len(station):
                 continue
-            cs, which = shapely.get_coordinates(parts, return_index=True)
-            u = np.einsum("ij,j->i", cs - p[station[which]], e)
-            u0 = np.full(len(parts), np.inf)
-            u1 = np.full(len(parts), -np.inf)
-            np.minimum.at(u0, which, u)
-            np.maximum.at(u1, which, u)
-            for k in np.unique(station):
-                sel = station == k
-                out[k].append(np.stack([u0[sel], np.full(sel.sum(), band[0]), u1[sel], np.full(sel.sum(), band[1])], axis=1))
-        return [np.concatenate(b) if b else np.zeros((0, 4)) for b in out]
+            f = (ts[station] - seg[which, 0]) / (seg[which, 2] - seg[which, 0])
+            u = seg[which, 1] + f * (seg[which, 3] - seg[which, 1])
+            order = np.lexsort((u, station))
+            station, u = station[order], u[order]
+            a, b = u[0::2], u[1::2]
+            st = station[0::2]
+            a, b = np.clip(a, -R, R), np.clip(b, -R, R)
+            keep = b > a + 1e-12
+            rows.append(np.stack([a[keep], np.full(keep.sum(), v0), b[keep], np.full(keep.sum(), v1)], axis=1))
+            owner.append(st[keep])
+        if not rows:
+            return [np.zeros((0, 4)) for _ in ts]
+        rows, owner = np.concatenate(rows), np.concatenate(owner)
+        order = np.argsort(owner, kind="stable")
+        cuts = np.searchsorted(owner[order], np.arange(len(ts) + 1))
+        rows = rows[order]
+        return [rows[i:j] for i, j in zip(cuts[:-1], cuts[1:])]
 
     def free_boxes(self, boxes: np.ndarray) -> np.ndarray:
-        """(M, 5) free boxes [u0, v0, u1, v1, band] of a cut: each band's complement of the material in [−R, R]."""
-        rows = []
-        R = self.radius
-        for j, (v0, v1) in enumerate(self.bands):
-            mat = boxes[(np.abs(boxes[:, 1] - v0) < 1e-9)]
-            mat = mat[np.argsort(mat[:, 0], kind="stable")]
-            edges = np.concatenate([[-R], np.clip(mat[:, [0, 2]].reshape(-1), -R, R), [R]]).reshape(-1, 2)
-            edges = edges[edges[:, 1] > edges[:, 0] + 1e-9]
-            rows.append(np.column_stack([edges[:, 0], np.full(len(edges), v0), edges[:, 1], np.full(len(edges), v1), np.full(len(edges), j)]))
-        return np.concatenate(rows) if rows else np.zeros((0, 5))
+        """(M, 5) free boxes [u0, v0, u1, v1, band] of a cut, ordered by band then u: each band's complement
+        of its material (disjoint intervals) in [−R, R]."""
+        R, nb = self.radius, len(self.bands)
+        band = np.clip(np.searchsorted(self.bands[:, 0], boxes[:, 1] - 1e-9), 0, max(nb - 1, 0))
+        every = np.arange(nb)
+        start_band = np.concatenate([every, band])
+        starts = np.concatenate([np.full(nb, -R), np.clip(boxes[:, 2], -R, R)])
+        end_band = np.concatenate([band, every])
+        ends = np.concatenate([np.clip(boxes[:, 0], -R, R), np.full(nb, R)])
+        o0, o1 = np.lexsort((starts, start_band)), np.lexsort((ends, end_band))
+        fb, f0, f1 = start_band[o0], starts[o0], ends[o1]
+        ok = f1 > f0 + 1e-9
+        fb, f0, f1 = fb[ok], f0[ok], f1[ok]
+        return np.stack([f0, self.bands[fb, 0], f1, self.bands[fb, 1], fb], axis=1)
 
 
-def _band_part(boxes: np.ndarray, f0: float, f1: float) -> np.ndarray:
-    """The boxes (K, 4) cut to the fraction [f0, f1] of the height of their band."""
-    if not len(boxes):
-        return boxes
-    h = boxes[:, 3] - boxes[:, 1]
-    out = boxes.copy()
-    out[:, 1] = boxes[:, 1] + f0 * h
-    out[:, 3] = boxes[:, 1] + f1 * h
-    return out
+def _quadrant_area(radius: float, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Signed area of the disc of `radius` (at the origin) within [0, x] × [0, y] (x, y may be negative)."""
+    sx, sy = np.sign(x), np.sign(y)
+    x, y = np.minimum(np.abs(x), radius), np.minimum(np.abs(y), radius)
+    xs = np.sqrt(np.maximum(radius * radius - y * y, 0.0))  # beyond xs the circle is below y
+    flat = np.minimum(x, xs)
+    area = y * flat + np.where(x > xs, _half_chord_integral(radius, x) - _half_chord_integral(radius, xs), 0.0)
+    return sx * sy * area
 
 
 def _box_areas(boxes: np.ndarray, disc) -> np.ndarray:
-    """(K,) areas of boxes (K, ≥4) [u0, v0, u1, v1, …] inside `disc`."""
+    """(K,) areas of boxes (K, ≥4) [u0, v0, u1, v1, …] inside the disc about the origin (exact circle of the
+    disc's radius)."""
     if not len(boxes):
         return np.zeros(0)
-    return shapely.area(shapely.intersection(shapely.box(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]), disc))
+    R = disc.bounds[2]
+    u0, v0, u1, v1 = boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]
+    return (_quadrant_area(R, u1, v1) - _quadrant_area(R, u0, v1) - _quadrant_area(R, u1, v0) + _quadrant_area(R, u0, v0))
 
 
 def box_error_areas(cutter: HorizontalCutter, boxes: np.ndarray, disc_r, disc_o) -> tuple[float, float, float]:
@@ -380,25 +406,23 @@ def box_error_areas(cutter: HorizontalCutter, boxes: np.ndarray, disc_r, disc_o)
     in_o, in_r = _box_areas(free, disc_o), _box_areas(free, disc_r)
     R = cutter.radius
     band = free[:, 4].astype(np.int64)
-    src, dst = [], []
-    for j in range(len(cutter.bands) - 1):
-        if abs(cutter.bands[j, 1] - cutter.bands[j + 1, 0]) > 1e-9:
-            continue
-        a, b = np.flatnonzero(band == j), np.flatnonzero(band == j + 1)
-        if not len(a) or not len(b):
-            continue
-        chord = np.sqrt(max(R * R - cutter.bands[j, 1] ** 2, 0.0))
-        lo = np.maximum(np.maximum(free[a, 0][:, None], free[b, 0][None, :]), -chord)
-        hi = np.minimum(np.minimum(free[a, 2][:, None], free[b, 2][None, :]), chord)
-        ia, ib = np.nonzero(hi > lo + 1e-9)
-        src.append(a[ia])
-        dst.append(b[ib])
-    n = len(free)
-    src = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
-    dst = np.concatenate(dst) if dst else np.zeros(0, dtype=np.int64)
-    label = _components(n, src, dst)
-    open_label = np.unique(label[in_r > 1e-12])
-    opened = np.isin(label, open_label)
+    # the free boxes of the band above: those ending after our start and starting before our end, inside
+    # the chord of the disc R at the shared edge (bands laid end to end on one axis: two searchsorted)
+    span = 4.0 * R + 1.0
+    key0, key1 = band * span + free[:, 0], band * span + free[:, 2]
+    chord = np.sqrt(np.maximum(R * R - free[:, 3] ** 2, 0.0))
+    lo_u, hi_u = np.maximum(free[:, 0], -chord), np.minimum(free[:, 2], chord)
+    nxt = band + 1
+    first = np.searchsorted(key1, nxt * span + lo_u, side="right")
+    last = np.searchsorted(key0, nxt * span + hi_u, side="left")
+    count = np.where(hi_u > lo_u + 1e-9, np.maximum(last - first, 0), 0)
+    src = np.repeat(np.arange(len(free)), count)
+    dst = np.repeat(first, count) + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count))
+    if len(src):  # only bands that meet (a gap in z between two layers cuts the free space)
+        meet = np.abs(cutter.bands[band[dst], 0] - cutter.bands[band[src], 1]) < 1e-9
+        src, dst = src[meet], dst[meet]
+    label = _components(len(free), src, dst)
+    opened = np.isin(label, np.unique(label[in_r > 1e-12]))
     beyond = in_o - in_r
     return inside, float(beyond[opened].sum()), float(beyond[~opened].sum())
 
@@ -523,26 +547,29 @@ def _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width) -> _Cuts:
         if key not in done:
             done[key] = radial_profile(shapely.simplify(fulls[k], 1e-4), outer, rays, width / 4.0)
         profiles.append(done[key])
-    fulls = [fulls[k] for k in unique.values()]
+    # the pin meets the stadium slices where the cuts have them (tilted), else the bulge (vertical: exact)
+    pins = [shapely.intersection(results[k][5], disc_o) if len(results[k]) > 5 else fulls[k] for k in unique.values()]
     return _Cuts(t=np.asarray(ts), weight=np.asarray(weights), inside=arr[:, 0], opened=arr[:, 1], sealed=arr[:, 2],
                  height=np.array([x[4] for x in results], dtype=np.float64),
                  d_axis=min(d_axis) if d_axis else float("nan"),
-                 pin=pin_diameter(shapely.union_all(fulls), disc_r, disc_o) if len(ts) else float("nan"),
+                 pin=pin_diameter(shapely.union_all(pins), disc_r, disc_o) if len(ts) else float("nan"),
                  rho=np.array([p[0] for p in profiles]).reshape(-1, rays), theta=(np.arange(rays) + 0.5) * 2 * np.pi / rays)
 
 
 def _vertical_cuts(solid, center, depth, disc_r, disc_o, rays, width) -> _Cuts:
     """One cut per layer the depth meets (module doc)."""
     outer = disc_o.bounds[2]
-    ts, weights, layers = _vertical_stations(solid, float(center[2]), depth)
+    ts, weights, layers, pieces = _vertical_stations(solid, float(center[2]), depth)
     results, seen = [], {}
-    for t in ts:
+    for t, li, k in zip(ts, layers, pieces):
         point = center + np.array([0.0, 0.0, t])
         full, h = section(solid, point, [0.0, 0.0, 1.0], outer)
-        key = (shapely.to_wkb(full), h)  # layers printed alike (same paths, same height) measure alike
+        key = (shapely.to_wkb(full), h, k)  # layers printed alike (same paths, same height) measure alike
         if key not in seen:
-            eff, _ = section(solid, point, [0.0, 0.0, 1.0], outer, effective=True)
-            seen[key] = (*error_areas(eff, disc_r, disc_o), full, h)
+            region = solid.slice_region(int(li), int(k))
+            sliced = affinity.translate(shapely.clip_by_rect(region, point[0] - outer, point[1] - outer, point[0] + outer,
+                                                             point[1] + outer), -point[0], -point[1])
+            seen[key] = (*error_areas(sliced, disc_r, disc_o), full, h)
         results.append(seen[key])
     return _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width)
 
@@ -555,10 +582,10 @@ def _tilted_cuts(solid, center, a, depth, disc_r, disc_o, rays, width, stations)
         out = []
         for t in ts:
             point = center + t * a
-            eff, h = section(solid, point, a, outer, effective=True)
+            sliced, h = section(solid, point, a, outer, sliced=True)
             full, _ = section(solid, point, a, outer)
-            inside, opened, sealed = error_areas(eff, disc_r, disc_o)
-            out.append((inside + opened, eff.area, (inside, opened, sealed, full, h)))
+            inside, opened, sealed = error_areas(sliced, disc_r, disc_o)
+            out.append((inside + opened, sliced.area, (inside, opened, sealed, full, h, sliced)))
         return out
 
     ts, results = _adaptive_stations(cut_errors, depth, max(int(stations), 3), width / 2.0)
@@ -573,21 +600,23 @@ def _horizontal_cuts(solid, center, a, depth, disc_r, disc_o, rays, width, stati
 
     def cut_errors(ts):
         out = []
-        for eff in cutter.cuts(ts, "effective"):
-            inside, opened, sealed = box_error_areas(cutter, eff, disc_r, disc_o)
-            out.append((inside + opened, float(np.sum((eff[:, 2] - eff[:, 0]) * (eff[:, 3] - eff[:, 1]))), (inside, opened, sealed)))
+        for boxes in cutter.cuts(ts, "sliced"):
+            inside, opened, sealed = box_error_areas(cutter, boxes, disc_r, disc_o)
+            area = float(np.sum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])))
+            out.append((inside + opened, area, (inside, opened, sealed, boxes)))
         return out
 
     ts, results = _adaptive_stations(cut_errors, depth, max(int(stations), 3), width / 2.0)
-    arr = np.array(results, dtype=np.float64).reshape(-1, 3)
-    fulls = cutter.cuts(ts, "pin")
+    arr = np.array([x[:3] for x in results], dtype=np.float64).reshape(-1, 3)
+    sliced = [x[3] for x in results]
+    fulls = cutter.cuts(ts, "full")
     err = arr[:, 0] + arr[:, 1]
     profiles = [box_rays(fulls[k], outer, rays, width / 4.0) for k in _picks(err)]
     nearest = [_box_distance(f) for f in fulls if len(f)]
     return _Cuts(t=ts, weight=_trapezoid_weights(ts, depth), inside=arr[:, 0], opened=arr[:, 1], sealed=arr[:, 2],
                  height=np.full(len(ts), h_mean), layer_range=(float(cutter.heights.min()), float(cutter.heights.max()))
                  if len(cutter.heights) else (float("nan"),) * 2, d_axis=2.0 * min(nearest) if nearest else float("nan"),
-                 pin=pin_diameter(boxes_geometry(shadow_boxes(fulls)), disc_r, disc_o),
+                 pin=pin_diameter(boxes_geometry(shadow_boxes(sliced)), disc_r, disc_o),
                  rho=np.array([p[0] for p in profiles]).reshape(-1, rays), theta=(np.arange(rays) + 0.5) * 2 * np.pi / rays)
 
 
@@ -661,7 +690,7 @@ def faceting_floor(triangles, center, axis, diameter: float, depth: float, annul
     r = diameter / 2.0
     disc_r, disc_o = _discs(r, r + annulus)
     total = []
-    for t in np.linspace(-0.4, 0.4, cuts) * depth:
+    for t in np.linspace(-0.4, 0.4, cuts) * depth + 1e-4 * math.pi:  # off the round numbers vertex rings lie on
         p = np.asarray(center, dtype=np.float64) + t * a
         g = mesh_section(tri, p, a, e1, e2)
         inside, opened, _ = error_areas(g, disc_r, disc_o)
@@ -683,8 +712,12 @@ def mesh_section(triangles: np.ndarray, point, normal, e1, e2):
     pts = []
     for k in (1, 2):
         j = (lone + k) % 3
-        f = dd[rows, lone] / (dd[rows, lone] - dd[rows, j])
-        pts.append(tri[rows, lone] + f[:, None] * (tri[rows, j] - tri[rows, lone]))
+        # each crossing edge interpolated from its lower end to its upper one, so that the two facets of
+        # an edge compute the same point to the bit (the loops close)
+        up = np.where(ab[rows, lone], lone, j)
+        dn = np.where(ab[rows, lone], j, lone)
+        f = dd[rows, dn] / (dd[rows, dn] - dd[rows, up])
+        pts.append(tri[rows, dn] + f[:, None] * (tri[rows, up] - tri[rows, dn]))
     seg = np.stack(pts, axis=1) - point  # (K, 2, 3)
     uv = np.stack([seg @ e1, seg @ e2], axis=2)
     lines = shapely.linestrings(uv)

@@ -8,11 +8,13 @@ Model (what the twin assumes about a real print):
   ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section of `gcodegen.bead`
   (the one bead model), E·filament_area / length = (w − h)·h + π(h/2)², solved for w.
 - ``regions[i]``, the union of the layer's beads at their full width w, is the layer's outline at its
-  mid-height (the beads' bulge): what a pin touches. The stadium's free sides are rounded, so over the
-  slab's height a free wall lies on average `gcodegen.bead.mean_recess(h)` = (h/2)(1 − π/4) behind it:
-  ``effective(i)`` is the region eroded by that much — the layer as a prism of the same volume at every
-  free wall (neighbouring beads stay fused: the union is eroded, not each bead). Volumes of material and
-  of voids are measured on `effective`, pins and radial deviations on `regions`.
+  mid-height (the beads' bulge): what a pin touches. The stadium's free sides are rounded: at ζ from the
+  mid-height a free wall lies (h/2)(1 − √(1 − (2ζ/h)²)) behind the bulge. ``slice_region(i, k)`` is the
+  region eroded by that much in slice k of `gcodegen.bead.stadium_slices` (SLICES of them per layer): the
+  layer as a stack of thin prisms that follow the rounded sides. Neighbouring beads stay fused (the union
+  is eroded, not each bead: swept bead by bead, the grooves between neighbours changed the hole errors by
+  under 1 % on the gearbox look-alike at several times the cost). Volumes of material and voids and the
+  pin are measured on the slices, radial deviations on `regions`.
 """
 
 from __future__ import annotations
@@ -22,8 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from gcodegen.bead import mean_recess, width_from_area
+from gcodegen.bead import stadium_slices, width_from_area
 from twin.gcode_reader import Toolpaths
+
+#: slices per layer that follow the stadium's rounded sides (gcodegen.bead.stadium_slices)
+SLICES = 6
+SLICE_EDGES, SLICE_RECESS = stadium_slices(SLICES)
 
 
 @dataclass
@@ -64,13 +70,13 @@ class PrintedSolid:
         """Printed volume, mm³ (sum of region area × layer height)."""
         return float(sum(r.area * h for r, h in zip(self.regions, self.heights)))
 
-    def effective(self, i: int):
-        """Layer i's region as the prism of the stadium beads' volume: `regions[i]` eroded by mean_recess(h)."""
-        cache = self.__dict__.setdefault("_effective", {})
-        if i not in cache:
-            region = self.regions[i]
-            cache[i] = region if region.is_empty else shapely.buffer(region, -float(mean_recess(float(self.heights[i]))), quad_segs=8)
-        return cache[i]
+    def slice_region(self, i: int, k: int):
+        """Layer i's material in its slice k (of SLICES): `regions[i]` eroded by SLICE_RECESS[k]·h."""
+        cache = self.__dict__.setdefault("_slices", {})
+        if (i, k) not in cache:
+            region, recess = self.regions[i], float(SLICE_RECESS[k] * self.heights[i])
+            cache[(i, k)] = region if region.is_empty or recess < 1e-7 else shapely.buffer(region, -recess, quad_segs=8)
+        return cache[(i, k)]
 
 
 def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
