@@ -130,7 +130,7 @@ def measure(gcode: str, frame: dict, floors, reference: bool) -> dict:
         beads = read_beads(text)
         t0 = time.perf_counter()
         for h, c, a, d, L in zip(out["holes"], frame["centers"], frame["axes"], frame["diameters"], frame["depths"]):
-            h["reference"] = measure_hole(beads, c, a, d, L, annulus=ANNULUS, dt=0.1)
+            h["reference"] = measure_hole(beads, c, a, d, L, annulus=ANNULUS)
         out["reference_s"] = round(time.perf_counter() - t0, 2)
     return out
 

@@ -3,7 +3,8 @@
 Model (what the twin assumes about a real print):
 - A layer is the set of extrusion moves whose end z is the same (to 1e-4 mm). Its top is that z, its
   height the file's ``;HEIGHT:`` (median over the layer) or, without it, the gap to the previous
-  layer's top (the first layer: its z). The layer occupies the slab (top − height, top].
+  layer's top (the first layer: its z); never more than that gap, and the gap itself when ``;HEIGHT:``
+  differs from it by the text's rounding only. The layer occupies the slab (top − height, top].
 - A bead is the Minkowski sum of the path with a disc of diameter w (round caps and joins), w from
   ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section of `gcodegen.bead`
   (the one bead model), E·filament_area / length = (w − h)·h + π(h/2)², solved for w.
@@ -90,6 +91,9 @@ def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         for i in np.unique(inverse[known]):
             heights[i] = float(np.median(paths.height[known & (inverse == i)]))
     heights = np.where(heights > 0, heights, gaps)
+    # a layer's slab never reaches into the one below; a height within the text's rounding of the gap is
+    # the gap (";Z:3.773" over ";Z:3.703" with ";HEIGHT:0.0701" is one 0.07 mm layer, not overlapping slabs)
+    heights = np.where(np.abs(heights - gaps) < 5e-4, gaps, np.minimum(heights, gaps))
     return tops, heights, inverse
 
 

@@ -126,39 +126,10 @@ def _frame(axis):
     return a, e1, np.cross(a, e1)
 
 
-def measure_hole(beads: dict, center, axis, diameter: float, depth: float, annulus: float = 0.5,
-                 dv: float = 0.01, dt: float = 0.05, sublevels: int = 24) -> dict:
-    """The reference measures of one hole (module doc): dict of inside, open, sealed, error (mm³), pin (mm), cuts."""
-    from scipy import ndimage
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    a, e1, e2 = _frame(axis)
-    c = np.asarray(center, dtype=np.float64)
-    r = diameter / 2.0
-    R = r + annulus
+def scan_material(beads: dict, c, a, e1, e2, ts, vs, R: float) -> list:
+    """Per station t (S,) and scan line v (V,): (k, 2) material intervals in u (clipped to ±R), exact per bead."""
     tops, heights = beads["tops"], beads["heights"]
     bottoms = tops - heights
-    width = float(np.median(beads["w"]))
-    if abs(a[2]) > 1 - 1e-9:
-        lo_z, hi_z = c[2] - depth / 2.0, c[2] + depth / 2.0
-        ts, weights = [], []
-        for b, t, h in zip(bottoms, tops, heights):
-            zlo, zhi = max(b, lo_z), min(t, hi_z)
-            if zhi <= zlo + 1e-9:
-                continue
-            zs = b + (np.arange(sublevels) + 0.5) / sublevels * h
-            ws = np.clip(np.minimum(zs + h / sublevels / 2, zhi) - np.maximum(zs - h / sublevels / 2, zlo), 0.0, None)
-            ts += list(zs[ws > 0] - c[2])
-            weights += list(ws[ws > 0])
-        ts, weights = np.array(ts), np.array(weights)
-    else:
-        inset = min(width / 2.0, depth / 4.0)
-        n = max(3, int(math.ceil((depth - 2 * inset) / dt)) + 1)
-        ts = np.linspace(-depth / 2.0 + inset, depth / 2.0 - inset, n)
-        edges = np.concatenate([[-depth / 2.0], (ts[1:] + ts[:-1]) / 2.0, [depth / 2.0]])
-        weights = np.diff(edges)
-    vs = (np.arange(int(math.ceil(2 * R / dv))) + 0.5) * dv - R  # scan lines
     # every (station, line): its start point (u = 0), its z, the layer and ζ there
     starts = c[None, None, :] + ts[:, None, None] * a + vs[None, :, None] * e2  # (S, V, 3)
     z = starts[..., 2]
@@ -209,6 +180,43 @@ def measure_hole(beads: dict, center, axis, diameter: float, depth: float, annul
                     cache[(key_moves, round(float(across[k]), 9), round(float(o[k] @ d), 9), round(float(zt_all[k]), 9))] = iv
             for k, kk in zip(chunk, keys):
                 material[si[k]][vi[k]] = cache[kk]
+    return material
+
+
+def measure_hole(beads: dict, center, axis, diameter: float, depth: float, annulus: float = 0.5,
+                 dv: float = 0.0025, dt: float = 0.1, sublevels: int = 24) -> dict:
+    """The reference measures of one hole (module doc): dict of inside, open, sealed, error (mm³), pin (mm), cuts."""
+    from scipy import ndimage
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a, e1, e2 = _frame(axis)
+    c = np.asarray(center, dtype=np.float64)
+    r = diameter / 2.0
+    R = r + annulus
+    tops, heights = beads["tops"], beads["heights"]
+    bottoms = tops - heights
+    width = float(np.median(beads["w"]))
+    if abs(a[2]) > 1 - 1e-9:
+        lo_z, hi_z = c[2] - depth / 2.0, c[2] + depth / 2.0
+        ts, weights = [], []
+        for b, t, h in zip(bottoms, tops, heights):
+            zlo, zhi = max(b, lo_z), min(t, hi_z)
+            if zhi <= zlo + 1e-9:
+                continue
+            zs = b + (np.arange(sublevels) + 0.5) / sublevels * h
+            ws = np.clip(np.minimum(zs + h / sublevels / 2, zhi) - np.maximum(zs - h / sublevels / 2, zlo), 0.0, None)
+            ts += list(zs[ws > 0] - c[2])
+            weights += list(ws[ws > 0])
+        ts, weights = np.array(ts), np.array(weights)
+    else:
+        inset = min(width / 2.0, depth / 4.0)
+        n = max(3, int(math.ceil((depth - 2 * inset) / dt)) + 1)
+        ts = np.linspace(-depth / 2.0 + inset, depth / 2.0 - inset, n)
+        edges = np.concatenate([[-depth / 2.0], (ts[1:] + ts[:-1]) / 2.0, [depth / 2.0]])
+        weights = np.diff(edges)
+    vs = (np.arange(int(math.ceil(2 * R / dv))) + 0.5) * dv - R  # scan lines
+    material = scan_material(beads, c, a, e1, e2, ts, vs, R)
     inside = np.zeros(len(ts))
     opened = np.zeros(len(ts))
     sealed = np.zeros(len(ts))
