@@ -16,7 +16,8 @@ with; for the real parts (/work/shared/models) the holes holeopt.holes finds. Th
 G-code's machine frame (ours: the summary's rotation and bed offset; PrusaSlicer: its bounding-box
 centre at --center, resting on z = 0) and measured with twin.measure_holes (dense cuts; error = material
 inside the hole + wall void open to it, mm³; pin = the largest pin that passes, mm). floor = the same
-error of the STL's own faceted wall (twin.faceting_floor). Print times: gcodegen.estimate with the
+error of the STL's own faceted wall (twin.faceting_floor). --reference: the CSG parts' holes in our run
+also by tests/reference/hole_voxels.py (scan lines REFERENCE_DV apart). Print times: gcodegen.estimate with the
 MK3S limits on all three files; layers: the layer changes in the file.
 
 Goal (issue 15): on every part total hole error ≤ 0.5 × ps0.2 and ≤ ps0.1, in ≤ 0.6 × ps0.1's print time.
@@ -45,6 +46,8 @@ from common import MODELS, fmt, load_note, machine_info, markdown_table  # noqa:
 CSG_PARTS = ("trestle", "gearbox", "bracket", "cross_bores", "tube_radial_hole")
 PS_CENTER = (100.0, 100.0)
 ANNULUS = 0.5
+#: scan-line spacing of the reference, mm (its default 0.0025 is four times slower)
+REFERENCE_DV = 0.005
 
 
 def truth_holes(name: str):
@@ -130,7 +133,7 @@ def measure(gcode: str, frame: dict, floors, reference: bool) -> dict:
         beads = read_beads(text)
         t0 = time.perf_counter()
         for h, c, a, d, L in zip(out["holes"], frame["centers"], frame["axes"], frame["diameters"], frame["depths"]):
-            h["reference"] = measure_hole(beads, c, a, d, L, annulus=ANNULUS)
+            h["reference"] = measure_hole(beads, c, a, d, L, annulus=ANNULUS, dv=REFERENCE_DV)
         out["reference_s"] = round(time.perf_counter() - t0, 2)
     return out
 
@@ -170,7 +173,7 @@ def bench_part(name: str, stl: str, kind: str, work: str, reference: bool, varia
         t0 = time.perf_counter()
         run_prusaslicer(stl, out, height)
         log(f"  {name}: {key} sliced in {time.perf_counter() - t0:.1f} s")
-        row["runs"][key] = measure(out, machine_frame(holes, vertices), floors, reference)
+        row["runs"][key] = measure(out, machine_frame(holes, vertices), floors, False)
     return row
 
 
@@ -212,6 +215,8 @@ def goal(row) -> tuple[bool, str]:
 
 
 def tables(result: dict) -> str:
+    from twin import format_layer_range
+
     out = []
     rows = []
     for row in result["parts"]:
@@ -240,7 +245,7 @@ def tables(result: dict) -> str:
             ref = o.get("reference")
             lay = r["ours"]["hole_layers"][k]
             hrows.append([h["name"], f"{h['diameter']:.2f}", f"{o['tilt_deg']:.0f}° / {a['tilt_deg']:.0f}°",
-                          "–" if lay is None else (f"{lay[0]:.2f}" if lay[0] == lay[1] else f"{lay[0]:.2f}–{lay[1]:.2f}"),
+                          "–" if lay is None else format_layer_range(*lay),
                           fmt(o["vol_error"], 3), fmt(a["vol_error"], 3), fmt(b["vol_error"], 3), fmt(h["floor"], 3),
                           fmt(o["pin_diameter"], 3), fmt(a["pin_diameter"], 3), fmt(b["pin_diameter"], 3),
                           fmt(o["vol_sealed"], 2),

@@ -245,6 +245,12 @@ def run_slice(args) -> int:
         print(f"  support ({g['support']['mode']}): {g['support']['volume_mm3']:.1f} mm³ over {g['support']['layers']} layers")
     print(f"  wrote {args.output}")
     if args.summary:
+        from plugin.hole_summary import format_printed_holes, printed_holes
+
+        doc["printed_holes"] = printed_holes(doc, args.output, args.stl)
+        if doc["printed_holes"]:
+            print("  holes as printed (digital twin of the G-code):")
+            print("\n".join(format_printed_holes(doc["printed_holes"])))
         atomic_write_text(args.summary, json.dumps(doc, indent=1) + "\n")
         print(f"  wrote {args.summary}")
     return 0

@@ -184,3 +184,22 @@ def test_no_empty_layers_on_top_of_a_part_ending_in_an_edge():
     extrusions = [len(re.findall(r"^G1 [XY][^\n;]*E", layer, re.M)) for layer in layers]
     assert analysis.table.count == len(layers) + 1  # the table's last layer held nothing printable
     assert result.layers == len(layers) and min(extrusions) > 0
+
+
+def test_summary_says_what_each_hole_got(tmp_path, capsys):
+    """--summary: per hole its printed layer heights and its twin-measured error and pin. The plate's holes
+    stand vertical: printed at the profile's finest layer over their whole depth (no thicker than a uniform
+    print at the minimum height), and a pin close to the design Ø passes each."""
+    _, doc = slice_part(tmp_path, "plate_through_holes")
+    out = capsys.readouterr().out
+    rows = doc["printed_holes"]
+    d_min = doc["layers"]["d_min"]
+    assert len(rows) == len(doc["holes"]) > 0 and "holes as printed" in out
+    for row, hole in zip(rows, doc["holes"]):
+        assert row["tilt_deg"] == pytest.approx(0.0, abs=0.5)
+        first_layer = doc["layers"]["table"][0][1]  # a through hole starts on the bed, in the first layer
+        assert row["layer_min"] == pytest.approx(d_min, abs=1e-3)
+        assert row["layer_max"] <= max(d_min, first_layer) + 1e-3
+        assert hole["diameter"] - 0.15 < row["pin_diameter"] <= hole["diameter"] + 0.05
+        assert 0 <= row["error"] < 0.2 * hole["diameter"] * hole["depth"]
+        assert row["floor"] > 0

@@ -23,7 +23,7 @@ from twin.gcode_reader import Toolpaths, parse_gcode, read_gcode_file
 from twin.printed import PrintedSolid, reconstruct
 
 __all__ = [
-    "HoleFidelity", "PrintedSolid", "Toolpaths", "add_arguments", "faceting_floor", "format_table", "holes_from_summary",
+    "HoleFidelity", "PrintedSolid", "Toolpaths", "add_arguments", "faceting_floor", "format_layer_range", "format_table", "holes_from_summary",
     "measure_holes", "parse_gcode", "read_gcode_file", "reconstruct", "run_twin", "staircase_error_area", "twin_report",
 ]
 
@@ -72,6 +72,14 @@ def holes_from_summary(doc: dict, model_vertices: np.ndarray | None = None, offs
         "ve": [h.get("ve") for h in holes],
         "warnings": warnings,
     }
+
+
+def format_layer_range(low, high) -> str:
+    """"0.07" or "0.07–0.20" (mm, two decimals) for the layer heights printed over a hole; "-" for none."""
+    if low is None or high is None or low != low:
+        return "-"
+    a, b = f"{low:.2f}", f"{high:.2f}"
+    return a if a == b else f"{a}–{b}"
 
 
 def _windows(centers, axes, diameters, depths, annulus: float) -> np.ndarray:
@@ -140,8 +148,7 @@ def format_table(report: dict) -> str:
             return format(v, spec) if v is not None and v == v else "-".rjust(len(format(0.0, spec)))
 
         for h in report["holes"]:
-            hr = "-" if h["layer_min"] is None else (f"{h['layer_min']:.2f}" if abs(h["layer_min"] - h["layer_max"]) < 5e-4
-                                                     else f"{h['layer_min']:.2f}–{h['layer_max']:.2f}")
+            hr = format_layer_range(h["layer_min"], h["layer_max"])
             lines.append(f"{h['name'][:10]:<10s}{f(h['diameter'], '9.3f')}{f(h['pin_diameter'], '8.3f')}{f(h['tilt_deg'], '7.1f')}"
                          f"{hr:>11s}{f(h['dev_max'], '9.3f')}{f(h['dev_mean'], '9.3f')}{f(h['vol_inside'], '9.3f')}"
                          f"{f(h['vol_open'], '9.3f')}{f(h['vol_error'], '9.3f')}{f(h['vol_sealed'], '9.3f')}"

@@ -121,6 +121,8 @@ def run_report(args) -> int:
         dev = "-" if fid["mean_abs_dev"] is None else f"{fid['mean_abs_dev']:.3f}"
         ve = "-" if fid["ve_twin"] is None else f"{fid['ve_twin']:.3f}"
         print(f"  {c['label']:<26}{c['layers']:>7}{hms(c['estimated_time_s']):>10}{c['filament_mm'] / 1000:>9.2f}m{dev:>10}{ve:>10}")
+    for line in format_hole_fidelity(doc.get("hole_fidelity", [])):
+        print(line)
     print(f"  wrote {os.path.join(out_dir, 'report.html')}")
     return 0
 
@@ -317,6 +319,58 @@ def case_fidelity(case: Case, analysis) -> dict:
     }
 
 
+def hole_fidelity_rows(cases: list[Case], analysis) -> list[dict]:
+    """Per hole what the hole-adaptive run printed against the two baselines, from the twin: error (mm³, material
+    in the hole + open wall void), pin Ø (mm), layer heights over the hole (mm), sealed voids, and the STL's
+    faceting floor; `vs_uniform` / `vs_as_shipped`: the run's error over the baseline's (< 1: better)."""
+    by_key = {c.key: c for c in cases}
+    ours, uniform, shipped = (by_key.get(k) for k in ("optimal_adaptive", "optimal_uniform", "original_uniform"))
+    if ours is None or not ours.fidelity:
+        return []
+
+    def ratio(a, b):
+        return _r(a / b, 4) if b and b > 1e-9 else None
+
+    rows = []
+    for i, hole in enumerate(analysis.holes):
+        f = ours.fidelity[i]
+        u = uniform.fidelity[i] if uniform is not None and uniform.fidelity else None
+        s = shipped.fidelity[i] if shipped is not None and shipped.fidelity else None
+        rows.append({
+            "name": f.name, "diameter": _r(f.diameter, 4), "tilt_deg": _r(f.tilt_deg, 2),
+            "layer_min": _r(f.layer_min, 4), "layer_max": _r(f.layer_max, 4),
+            "error": _r(f.vol_error), "pin_diameter": _r(f.pin_diameter, 4), "sealed": _r(f.vol_sealed), "floor": _r(f.floor),
+            "uniform_error": _r(u.vol_error) if u else None, "uniform_pin": _r(u.pin_diameter, 4) if u else None,
+            "as_shipped_error": _r(s.vol_error) if s else None, "as_shipped_pin": _r(s.pin_diameter, 4) if s else None,
+            "as_shipped_tilt_deg": _r(s.tilt_deg, 2) if s else None,
+            "vs_uniform": ratio(f.vol_error, u.vol_error) if u else None,
+            "vs_as_shipped": ratio(f.vol_error, s.vol_error) if s else None,
+        })
+    return rows
+
+
+def format_hole_fidelity(rows: list[dict]) -> list[str]:
+    """Text lines of the per-hole table (report's console output)."""
+    from twin import format_layer_range
+
+    if not rows:
+        return []
+    head = (f"  {'hole':<10}{'Ø':>7}{'tilt°':>7}{'h mm':>11}{'error':>9}{'pin Ø':>8}{'uniform':>9}{'pin':>8}"
+            f"{'shipped':>9}{'pin':>8}{'vs unif.':>9}{'vs ship.':>9}{'floor':>8}")
+    out = [head]
+
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    for r in rows:
+        h = format_layer_range(r["layer_min"], r["layer_max"])
+        out.append(f"  {r['name'][:10]:<10}{r['diameter']:>7.2f}{f(r['tilt_deg'], '7.0f')}{h:>11}{f(r['error'], '9.3f')}"
+                   f"{f(r['pin_diameter'], '8.3f')}{f(r['uniform_error'], '9.3f')}{f(r['uniform_pin'], '8.3f')}"
+                   f"{f(r['as_shipped_error'], '9.3f')}{f(r['as_shipped_pin'], '8.3f')}{f(r['vs_uniform'], '9.2f')}"
+                   f"{f(r['vs_as_shipped'], '9.2f')}{f(r['floor'], '8.3f')}")
+    return out
+
+
 def report_document(analysis, cases: list[Case], important: int | None, stl_path, uniform_height: float) -> dict:
     """The numbers of the report (report.json), rounded for stable output."""
     mesh, o, opts, w = analysis.mesh, analysis.orientation, analysis.options, analysis.weights
@@ -352,6 +406,7 @@ def report_document(analysis, cases: list[Case], important: int | None, stl_path
             "holes": [{k: v for k, v in f.as_dict().items() if not k.endswith("_per_station")} for f in case.fidelity or []],
         })
     return {
+        "hole_fidelity": hole_fidelity_rows(cases, analysis),
         "part": {
             "path": os.path.basename(str(stl_path)),
             "facets": int(len(mesh.faces)),

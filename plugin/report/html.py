@@ -40,6 +40,7 @@ th { background: #f0f0f0; white-space: normal; vertical-align: bottom; }
 th.l { min-width: 8em; }
 td.l, th.l { text-align: left; }
 tr.best td { background: #eef7ee; }
+tr.worse td { background: #fbeeee; }
 p.note { font-size: 0.85em; color: #555; max-width: 1100px; }
 figure { margin: 0.6em 0 1.4em 0; }
 figure img { max-width: 100%; height: auto; border: 1px solid #ddd; }
@@ -123,6 +124,26 @@ def holes_table(doc: dict) -> str:
     return '<div class="scroll"><table id="holes">\n' + "\n".join(rows) + "\n</table></div>"
 
 
+def hole_fidelity_table(doc: dict) -> str:
+    """Per hole: the hole-adaptive run against uniform layers (same orientation) and the part as shipped."""
+    from twin import format_layer_range
+
+    rows = doc.get("hole_fidelity") or []
+    head = ["hole", "Ø (mm)", "tilt°", "layers (mm)", "error (mm³)", "pin Ø (mm)", "uniform error", "uniform pin",
+            "as shipped error", "as shipped pin", "vs uniform", "vs as shipped", "floor (mm³)"]
+    out = ['<tr><th class="l">' + _esc(head[0]) + "</th>" + "".join(f"<th>{_esc(h)}</th>" for h in head[1:]) + "</tr>"]
+    for r in rows:
+        layers = format_layer_range(r["layer_min"], r["layer_max"])
+        worse = ' class="worse"' if (r["vs_as_shipped"] or 0) > 1 or (r["vs_uniform"] or 0) > 1 else ""
+        cells = [f'<td class="l">{_esc(r["name"])}</td>', f"<td>{_f(r['diameter'], '.2f')}</td>", f"<td>{_f(r['tilt_deg'], '.0f')}</td>",
+                 f"<td>{layers}</td>", f"<td>{_f(r['error'], '.3f')}</td>", f"<td>{_f(r['pin_diameter'], '.3f')}</td>",
+                 f"<td>{_f(r['uniform_error'], '.3f')}</td>", f"<td>{_f(r['uniform_pin'], '.3f')}</td>",
+                 f"<td>{_f(r['as_shipped_error'], '.3f')}</td>", f"<td>{_f(r['as_shipped_pin'], '.3f')}</td>",
+                 f"<td>{_f(r['vs_uniform'], '.2f')}</td>", f"<td>{_f(r['vs_as_shipped'], '.2f')}</td>", f"<td>{_f(r['floor'], '.3f')}</td>"]
+        out.append(f"<tr{worse}>" + "".join(cells) + "</tr>")
+    return '<div class="scroll"><table id="hole-fidelity">\n' + "\n".join(out) + "\n</table></div>"
+
+
 def render_html(doc: dict, figures: list[tuple[str, str, str, bytes]]) -> str:
     """The page for the report.json document `doc` and figures [(file name, title, caption, PNG bytes)]."""
     part, o, opts, w = doc["part"], doc["orientation"], doc["options"], doc["weights"]
@@ -172,6 +193,17 @@ def render_html(doc: dict, figures: list[tuple[str, str, str, bytes]]) -> str:
         "least-squares circle through the printed wall; Ø pin: largest pin on the axis that fits. Lengths in mm, "
         "volumes in mm³.</p>",
     ]
+    if doc.get("hole_fidelity"):
+        out += [
+            "<h2>Hole fidelity per hole</h2>",
+            hole_fidelity_table(doc),
+            '<p class="note">Measured on the digital twin (dense cuts along each hole): error = material inside the design '
+            "cylinder plus wall material missing and open to the hole (mm³); pin Ø = the largest pin that passes; layers = the "
+            "layer heights printed over the hole. Baselines: the same orientation at uniform layers, and the part as shipped "
+            "(STL orientation, uniform layers). vs = the hole-adaptive error over the baseline's: above 1 (marked) the hole "
+            "came out worse — where the chosen orientation turns a hole the weights do not favour. Floor: the same error of "
+            "the STL's own faceted wall.</p>",
+        ]
     for name, title, caption, png in figures:
         stem = name.rsplit(".", 1)[0]
         out += [
