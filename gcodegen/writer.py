@@ -52,6 +52,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from gcodegen.bead import cross_section_area, e_per_mm, filament_area, stadium_area, width_from_area  # noqa: F401 (re-exported)
 from gcodegen.estimate import format_duration
 from gcodegen.gcode.flavors import Flavor, flavor
 from gcodegen.gcode.reader import GcodeItems, MoveBlock
@@ -170,32 +171,7 @@ def _feed(speed_mm_s: float) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-def stadium_area(width: float, height: float) -> float:
-    """Cross-section of an extruded line, mm²: a rectangle (w − h)·h with half-discs of diameter h."""
-    return (width - height) * height + math.pi * (height / 2.0) ** 2
-
-
-def round_bead_footprint(diameter: float, height: float) -> float:
-    """Width of the stadium bead of height `height` with the volume of a round bead of `diameter`, mm."""
-    return (math.pi * diameter**2 / 4.0 - math.pi * (height / 2.0) ** 2) / height + height
-
-
-def filament_area(profile: Profile) -> float:
-    d = profile.printer.filament_diameter
-    return math.pi * d * d / 4.0
-
-
-def e_per_mm(width, height: float, profile: Profile, shape: str = "stadium"):
-    """Filament length per mm of path for a line of `width` (mm, or an array of widths) on a layer of
-    `height`; shape "round": a round bead of diameter `width` (bridges over air)."""
-    area = math.pi * np.square(width) / 4.0 if shape == "round" else stadium_area(width, height)
-    if np.ndim(width):
-        if np.any(np.asarray(width) <= 0) or height <= 0 or np.any(area <= 0):
-            raise ValueError(f"extrusion widths {np.min(width)}..{np.max(width)} on a {height} mm layer give no cross-section")
-        return area * profile.print.extrusion_multiplier / filament_area(profile)
-    if width <= 0 or height <= 0 or area <= 0:
-        raise ValueError(f"extrusion width {width} and layer height {height} give no cross-section")
-    return area * profile.print.extrusion_multiplier / filament_area(profile)
+# the bead cross-section model lives in gcodegen.bead (one model for the writer, the twin, the estimator)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1232,7 +1208,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         shape = "round" if pp.kind in ROUND_KINDS else "stadium"
         # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
         # squashes to where it lands), so viewers and the twin see the material it lays
-        shown = pp.width if shape == "stadium" else round_bead_footprint(pp.width, h)
+        shown = pp.width if shape == "stadium" else float(width_from_area(cross_section_area(pp.width, h, "round"), h))
         if prusa and shown != last_width:
             em.line(f";WIDTH:{fmt_num(shown)}")
             last_width = shown

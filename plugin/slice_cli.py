@@ -146,6 +146,13 @@ def run_slice(args) -> int:
     if g["support"]["mode"] != "none":
         say(f"  support ({g['support']['mode']}): {g['support']['volume_mm3']:.1f} mm³ over {g['support']['layers']} layers")
     say(f"  wrote {args.output}")
+    if args.summary:
+        from plugin.hole_summary import format_printed_holes, printed_holes
+
+        doc["printed_holes"] = printed_holes(doc, args.output, args.stl)
+        if doc["printed_holes"]:
+            say("  holes as printed (digital twin of the G-code):")
+            say("\n".join(format_printed_holes(doc["printed_holes"])))
     if to_stdout:
         sys.stdout.write(json.dumps(doc, indent=1) + "\n")
     elif args.summary:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from gcodegen.profile import load_profile
+from gcodegen.bead import cross_section_area, width_from_area
 from gcodegen.toolpath import KINDS, ROUND_KINDS, LayerPaths, Path
 from gcodegen.writer import (
     CURA_TYPES,
@@ -20,7 +21,6 @@ from gcodegen.writer import (
     fmt_num,
     format_duration,
     render_body,
-    round_bead_footprint,
     stadium_area,
     write_gcode,
 )
@@ -118,7 +118,7 @@ def test_e_per_mm_is_the_bead_formula_for_every_kind(relative, height):
     seen = set()
     for m in moves:
         if m["de"] > 0 and m["xy"] > 0 and m["layer"] == 1:
-            shown = {k: round_bead_footprint(w, height) if k in ROUND_KINDS else w for k, w in widths.items()}
+            shown = {k: float(width_from_area(cross_section_area(w, height, "round"), height)) if k in ROUND_KINDS else w for k, w in widths.items()}
             kind = next(k for k in KINDS if PRUSA_TYPES[k] == m["type"] and abs(float(fmt_num(shown[k])) - m["width"]) < 1e-9)
             area = math.pi * widths[kind] ** 2 / 4 if kind in ROUND_KINDS else stadium_area(widths[kind], height)
             expected = area * 0.95 / area_f

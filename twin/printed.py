@@ -3,12 +3,19 @@
 Model (what the twin assumes about a real print):
 - A layer is the set of extrusion moves whose end z is the same (to 1e-4 mm). Its top is that z, its
   height the file's ``;HEIGHT:`` (median over the layer) or, without it, the gap to the previous
-  layer's top (the first layer: its z). The layer occupies the slab (top − height, top].
+  layer's top (the first layer: its z); never more than that gap, and the gap itself when ``;HEIGHT:``
+  differs from it by the text's rounding only. The layer occupies the slab (top − height, top].
 - A bead is the Minkowski sum of the path with a disc of diameter w (round caps and joins), w from
-  ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section
-  (w − h)·h + π(h/2)² = E·filament_area / length, solved for w.
-- The slab's material is the union of the layer's beads, the same through the slab's height (a prism):
-  the bulge of real beads is ignored, so a vertical wall is exactly the bead's edge.
+  ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section of `gcodegen.bead`
+  (the one bead model), E·filament_area / length = (w − h)·h + π(h/2)², solved for w.
+- ``regions[i]``, the union of the layer's beads at their full width w, is the layer's outline at its
+  mid-height (the beads' bulge): what a pin touches. The stadium's free sides are rounded: at ζ from the
+  mid-height a free wall lies (h/2)(1 − √(1 − (2ζ/h)²)) behind the bulge. ``slice_region(i, k)`` is the
+  region eroded by that much in slice k of `gcodegen.bead.stadium_slices` (SLICES of them per layer): the
+  layer as a stack of thin prisms that follow the rounded sides. Neighbouring beads stay fused (the union
+  is eroded, not each bead: swept bead by bead, the grooves between neighbours changed the hole errors by
+  under 1 % on the gearbox look-alike at several times the cost). Volumes of material and voids and the
+  pin are measured on the slices, radial deviations on `regions`.
 """
 
 from __future__ import annotations
@@ -18,7 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from gcodegen.bead import stadium_slices, width_from_area
 from twin.gcode_reader import Toolpaths
+
+#: slices per layer that follow the stadium's rounded sides (gcodegen.bead.stadium_slices)
+SLICES = 6
+SLICE_EDGES, SLICE_RECESS = stadium_slices(SLICES)
 
 
 @dataclass
@@ -59,6 +71,14 @@ class PrintedSolid:
         """Printed volume, mm³ (sum of region area × layer height)."""
         return float(sum(r.area * h for r, h in zip(self.regions, self.heights)))
 
+    def slice_region(self, i: int, k: int):
+        """Layer i's material in its slice k (of SLICES): `regions[i]` eroded by SLICE_RECESS[k]·h."""
+        cache = self.__dict__.setdefault("_slices", {})
+        if (i, k) not in cache:
+            region, recess = self.regions[i], float(SLICE_RECESS[k] * self.heights[i])
+            cache[(i, k)] = region if region.is_empty or recess < 1e-7 else shapely.buffer(region, -recess, quad_segs=8)
+        return cache[(i, k)]
+
 
 def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tops (L,), heights (L,), layer index of each move (N,)) — see the module docstring."""
@@ -71,6 +91,9 @@ def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         for i in np.unique(inverse[known]):
             heights[i] = float(np.median(paths.height[known & (inverse == i)]))
     heights = np.where(heights > 0, heights, gaps)
+    # a layer's slab never reaches into the one below; a height within the text's rounding of the gap is
+    # the gap (";Z:3.773" over ";Z:3.703" with ";HEIGHT:0.0701" is one 0.07 mm layer, not overlapping slabs)
+    heights = np.where(np.abs(heights - gaps) < 5e-4, gaps, np.minimum(heights, gaps))
     return tops, heights, inverse
 
 
@@ -78,8 +101,7 @@ def bead_widths(paths: Toolpaths, heights_per_move: np.ndarray) -> np.ndarray:
     """(N,) bead width: ``;WIDTH:`` where given, else from the stadium cross-section of the extruded volume."""
     length = np.maximum(paths.lengths, 1e-9)
     area = paths.e * paths.filament_area / length
-    h = heights_per_move
-    from_e = area / h + h * (1.0 - np.pi / 4.0)
+    from_e = width_from_area(area, heights_per_move, "stadium")
     width = np.where(np.isnan(paths.width), from_e, paths.width)
     return np.clip(width, 0.02, None)
 
