@@ -179,7 +179,9 @@ def test_no_empty_layers_on_top_of_a_part_ending_in_an_edge():
     solid = (rod + plate).to_mesh()
     vertices, faces = np.asarray(solid.vert_properties)[:, :3], np.asarray(solid.tri_verts)
     analysis = analyze(mesh_from_triangles(vertices[faces]), AnalyzeOptions(d_min=0.07, d_max=0.25, first_layer=0.2))
-    result = make_gcode(analysis.oriented, analysis.table, load_profile("prusa_mk3s", "pla"), None, progress=False)
+    # without thin walls and gap fill, which would print the sliver as one narrow bead
+    profile = load_profile("prusa_mk3s", "pla", ["print.thin_walls=false", "print.gap_fill=false"])
+    result = make_gcode(analysis.oriented, analysis.table, profile, None, progress=False)
     layers = result.text.split(";LAYER_CHANGE")[1:]
     extrusions = [len(re.findall(r"^G1 [XY][^\n;]*E", layer, re.M)) for layer in layers]
     assert analysis.table.count == len(layers) + 1  # the table's last layer held nothing printable
