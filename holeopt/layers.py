@@ -421,9 +421,9 @@ class _Candidate(NamedTuple):
 def hole_aware_layers(
     mesh: Mesh,
     hole_facets: Sequence,
-    d_min: float = 0.1,
-    d_max: float = 0.3,
-    cusp: float = 0.1,
+    d_min: float,
+    d_max: float,
+    cusp: float,
     first_layer_height: float | None = None,
     flat_heights: Sequence[float] | np.ndarray | None = None,
     rest: str = "max",
@@ -436,7 +436,8 @@ def hole_aware_layers(
         hole_facets: per hole, (k,) int facet indices of its wall (or `Hole` objects: `.facets` is used).
             Facets within 1° of horizontal are ignored by the cusp rule (a blind bottom or a rim does not
             force d_min) but count towards the hole's z-range.
-        d_min, d_max: layer height limits, mm; cusp: δmax, the cusp height threshold, mm.
+        d_min, d_max: layer height limits, mm; cusp: δmax, the cusp height threshold, mm (no defaults here:
+            they come from the printer profile or `holeopt.analyze.AnalyzeOptions`).
         first_layer_height: fixed first layer, mm; default DEFAULT_FIRST_LAYER (0.2) clamped to
             [d_min, d_max]. It is exempt from the cusp rule and the limits; boundaries below it are lost.
         flat_heights: z of flat faces that must be layer boundaries (e.g. `flat_face_heights(mesh)`).

@@ -19,7 +19,7 @@ import numpy as np
 
 from holeopt.errors import UserError
 from twin.fidelity import HoleFidelity, faceting_floor, measure_holes, staircase_error_area
-from twin.gcode_reader import Toolpaths, parse_gcode, read_gcode_file
+from twin.gcode_reader import Toolpaths, default_filament_diameter, parse_gcode, read_gcode_file
 from twin.printed import PrintedSolid, reconstruct
 
 __all__ = [
@@ -170,7 +170,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--stations", type=int, default=128,
                         help="most cross-sections per non-vertical hole, placed adaptively (default 128; vertical holes: one per layer)")
     parser.add_argument("--annulus", type=float, default=0.5, help="annulus outside the design radius counted for voids, mm (default 0.5)")
-    parser.add_argument("--filament-diameter", type=float, default=None, help="mm (default: from the G-code, else 1.75)")
+    parser.add_argument("--filament-diameter", type=float, default=None, help=f"mm (default: from the G-code, else {default_filament_diameter()})")
     parser.add_argument("--json", metavar="OUT.json", help="write the report as JSON")
 
 

@@ -89,7 +89,7 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
     """
     if filament_diameter is None:
         m = _FIL_RE.search(text) or _CURA_FIL_RE.search(text)
-        filament_diameter = float(m.group(1).split(",")[0]) if m else 1.75
+        filament_diameter = float(m.group(1).split(",")[0]) if m else default_filament_diameter()
     lines = text.splitlines()
     reader = _TwinReader().read(lines)
     if reader.commands == 0:
@@ -112,6 +112,13 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
         moves=reader.motion_lines,
         warnings=tuple(reader.warnings),
     )
+
+
+def default_filament_diameter() -> float:
+    """The profile schema's printer.filament_diameter (mm): what a G-code that does not say is read with."""
+    from gcodegen.profile import SCHEMA
+
+    return float(SCHEMA["printer"]["filament_diameter"][1])
 
 
 class _TwinReader(GcodeReader):
