@@ -160,6 +160,18 @@ def test_horizontal_hole_matches_analytic_staircase():
     assert abs(res.d_fit - 2 * r) < 0.1
 
 
+def test_an_axis_level_to_a_micron_is_measured_as_horizontal():
+    """A fitted axis is never exactly level (a Voron hinge's: z = 1e-6): it gets the exact staircase
+    of a level hole, not the tilted sections (which took 16 s for that one hole)."""
+    r, zc, depth = 4.0, 8.0, 10.0
+    text, bottoms, tops = horizontal_hole_gcode(r=r, zc=zc, heights=[0.2] + [0.2] * 78)
+    solid = reconstruct(parse_gcode(text))
+    level = measure_holes(solid, [[0, 0, zc]], [[0, 1, 0]], [2 * r], [depth])[0]
+    fitted = measure_holes(solid, [[0, 0, zc]], [[0, 1, 1e-6]], [2 * r], [depth])[0]
+    assert fitted.vol_error == pytest.approx(level.vol_error, rel=1e-6)
+    assert fitted.pin_diameter == pytest.approx(level.pin_diameter, abs=1e-6)
+
+
 def test_tilted_section_path_runs():
     text, _, _ = horizontal_hole_gcode(r=4.0, zc=8.0, heights=[0.2] * 80)
     solid = reconstruct(parse_gcode(text))

@@ -488,6 +488,11 @@ def shadow_boxes(cuts: list) -> np.ndarray:
     return np.array(out, dtype=np.float64).reshape(-1, 4)
 
 
+#: an axis whose ends differ in height by less than this (mm) over the hole's depth is measured as
+#: horizontal (exact staircase boxes) rather than by the far slower tilted sections
+HORIZONTAL_DRIFT = 1e-3
+
+
 def measure_holes(solid: PrintedSolid, centers, axes, diameters, depths, names=None, ve_summary=None,
                   stations: int = 128, rays: int = 180, annulus: float = 0.5, floors=None) -> list[HoleFidelity]:
     """Fidelity of each hole; centers, axes (H, 3), diameters, depths (H,) in machine coordinates (module doc).
@@ -509,8 +514,9 @@ def measure_holes(solid: PrintedSolid, centers, axes, diameters, depths, names=N
         disc_r, disc_o = _discs(r, outer)
         if outer * s < 1e-4:
             cuts = _vertical_cuts(solid, centers[i], depth, disc_r, disc_o, rays, width)
-        elif abs(a[2]) < 1e-9:
-            cuts = _horizontal_cuts(solid, centers[i], a, depth, disc_r, disc_o, rays, width, stations)
+        elif abs(a[2]) * depth < HORIZONTAL_DRIFT:  # a fitted axis is never exactly level
+            level = np.array([a[0], a[1], 0.0]) / np.hypot(a[0], a[1])
+            cuts = _horizontal_cuts(solid, centers[i], level, depth, disc_r, disc_o, rays, width, stations)
         else:
             cuts = _tilted_cuts(solid, centers[i], a, depth, disc_r, disc_o, rays, width, stations)
         out.append(_summarise(str(names[i]) if names is not None else f"H{i + 1}", diameters[i], depth, s, cuts,
