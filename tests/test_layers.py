@@ -277,7 +277,7 @@ def test_rest_cusp_follows_all_facets():
     all_cusp, _ = cusp_heights(mesh, t_cusp, [hole])
     assert all_cusp[1:].max() <= 0.1 + 1e-9
     with pytest.raises(UserError):
-        hole_aware_layers(mesh, [hole], rest="fine")
+        hole_aware_layers(mesh, [hole], 0.1, 0.3, 0.1, rest="fine")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -361,18 +361,18 @@ def test_inputs_and_edge_cases():
     class HoleLike:
         facets = hole
 
-    a, _ = hole_aware_layers(mesh, [hole])
-    b, _ = hole_aware_layers(mesh, [HoleLike()])
+    a, _ = hole_aware_layers(mesh, [hole], 0.1, 0.3, 0.1)
+    b, _ = hole_aware_layers(mesh, [HoleLike()], 0.1, 0.3, 0.1)
     np.testing.assert_array_equal(a.tops, b.tops)
     np.testing.assert_array_equal(a.report.hole_ranges, [[1.0, 2.0]])
-    c, _ = hole_aware_layers(mesh, [])
+    c, _ = hole_aware_layers(mesh, [], 0.1, 0.3, 0.1)
     assert c.heights[0] == 0.2 and np.allclose(c.heights[1:], 0.3)
     for kwargs in ({"d_min": 0.0}, {"d_min": 0.3, "d_max": 0.2}, {"cusp": 0.0}, {"first_layer_height": -1.0}):
         with pytest.raises(UserError):
-            hole_aware_layers(mesh, [hole], **kwargs)
+            hole_aware_layers(mesh, [hole], **{"d_min": 0.1, "d_max": 0.3, "cusp": 0.1, **kwargs})
     lifted, _ = assemble(box([0, 0, 1], [1, 1, 5.0]))
     with pytest.raises(ValueError, match="rest_on_bed"):
-        hole_aware_layers(lifted, [])
+        hole_aware_layers(lifted, [], 0.1, 0.3, 0.1)
     thin, _ = assemble(box([0, 0, 0], [1, 1, 0.25]))
     t, _ = hole_aware_layers(thin, [], 0.1, 0.3, 0.1, first_layer_height=0.2)
     assert t.count == 1 and t.tops[-1] == 0.25 and t.report.exceptions
