@@ -177,6 +177,13 @@ def scan_lines(region: BaseGeometry, angle: float, pitch: float, rings: _Rings |
     return ScanLines(segments, k[first], rings.edge_ring[end_edge], rings.edge_arc[end_edge] + along, rings)
 
 
+
+def _layer_scan(region: BaseGeometry, angle_deg: float, alternate: bool, layer_index: int, spacing: float) -> ScanLines:
+    """Scan lines of a rectilinear fill (`Rectilinear`, `Monotonic`) on layer `layer_index`: at `angle_deg`
+    from +x, turned by 90° on odd layers when `alternate`, `spacing` mm apart."""
+    angle = angle_deg + (90.0 if alternate and layer_index % 2 else 0.0)
+    return scan_lines(region, math.radians(angle), spacing)
+
 def parallel_lines(region: BaseGeometry, angle: float, pitch: float) -> tuple[list[np.ndarray], np.ndarray]:
     """The segments of `scan_lines` ((2, 2) each, running in +direction of the line) and their lattice indices."""
     scan = scan_lines(region, angle, pitch)
@@ -294,8 +301,7 @@ class Rectilinear:
         region = _as_region(region)
         if region is None or spacing <= 0:
             return []
-        angle = self.angle + (90.0 if self.alternate and layer_index % 2 else 0.0)
-        scan = scan_lines(region, math.radians(angle), spacing)
+        scan = _layer_scan(region, self.angle, self.alternate, layer_index, spacing)
         if self.connect:
             return connect_zigzag(scan, region, spacing)
         return list(scan.segments)
@@ -323,8 +329,7 @@ class Monotonic:
         region = _as_region(region)
         if region is None or spacing <= 0:
             return []
-        angle = self.angle + (90.0 if self.alternate and layer_index % 2 else 0.0)
-        scan = scan_lines(region, math.radians(angle), spacing)
+        scan = _layer_scan(region, self.angle, self.alternate, layer_index, spacing)
         if len(scan.segments) == 0:
             return []
         segments = scan.segments
