@@ -164,7 +164,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "external_perimeters_first": ("bool", False, None),
         "gap_fill": ("bool", True, None),
         "thin_walls": ("bool", True, None),
-        "gap_fill_min_width": ("float", 0.15, Range(0.0, 6.0, "mm")),
+        "gap_fill_min_width": ("float", 0.07, Range(0.0, 6.0, "mm")),
         "bridge_flow_ratio": ("float", 1.0, Range(0.1, 2.0)),
         "top_bottom_pattern": ("str", "monotonic", None),
         "narrow_solid_fill": ("str", "lines", None),

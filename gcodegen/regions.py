@@ -88,6 +88,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from gcodegen.bead import ROUNDING
 from gcodegen.infill import PATTERNS, Monotonic, Rectilinear, bridge_angle, make_pattern
 from gcodegen.parallel import imap_chunks, layer_chunks, resolve_jobs
 from gcodegen.slicing import CLIPPER_SCALE, clipper_polygons, signed_area
@@ -170,7 +171,8 @@ class RegionParams:
         connect_infill: True joins rectilinear lines into zig-zags where the link stays inside.
         gap_fill: fill what the perimeters and the infill leave empty with variable-width beads.
         thin_walls: likewise where the part is too thin for its external perimeter.
-        gap_fill_min_width: 0.15 mm, gaps narrower than this stay empty.
+        gap_fill_min_width: 0.07 mm, gaps narrower than this stay empty (PrusaSlicer fills down to
+            0.2 · perimeter width · (1 - 0.4), 0.054 mm at 0.45 mm).
         bridge_flow_ratio: 1.0, bridges are round beads of diameter nozzle · sqrt(ratio).
         top_bottom_pattern: "monotonic" (lines printed in order across the surface) | "rectilinear"
             (zig-zags) for top skins and the bottom of the part.
@@ -205,7 +207,7 @@ class RegionParams:
     connect_infill: bool = True
     gap_fill: bool = True
     thin_walls: bool = True
-    gap_fill_min_width: float = 0.15
+    gap_fill_min_width: float = 0.07
     bridge_flow_ratio: float = 1.0
     top_bottom_pattern: str = "monotonic"
     narrow_solid_fill: str = "lines"
@@ -1059,13 +1061,22 @@ def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
     for i, shell, kinds in zip(range(lo, hi), shells, classes):
         height = float(plan.heights[i])
         z_mid = float(plan.tops[i]) - height / 2.0
-        fills = [_Item(b.kind, b.points, False, float(b.widths.mean()), widths=b.widths) for b in shell.beads]
+        fills = [_gap_item(b, height) for b in shell.beads]
         fills += _infill_items(i, z_mid, height, shell, kinds, patterns, params, plan.outlines[i - 1] if i else None)
         support = plan.supports[i]
         lines = [] if support is None else _support_lines(support, plan.outlines[i], i, z_mid, shell.widths[1], params)
         owner = _path_islands(list(plan.outlines[i].geoms), shell.loops, fills)
         out.append(_LayerWork(loops=shell.loops, widths=shell.widths, fills=fills, support_lines=lines, owner=owner))
     return out
+
+
+def _gap_item(bead: _Bead, height: float) -> _Item:
+    """The path of a gap-fill or thin-wall bead on a layer of `height` mm. Its skeleton widths are the gap's
+    width between the neighbouring beads' edges; each bead is printed h·(1 − π/4) wider, the overlap
+    neighbouring stadium beads always share (bead.spacing), so it fills the gap by volume (w·h per mm),
+    as PrusaSlicer's gap fill (`Flow::with_width(w + h·(1 − π/4))`), and never has a negative area."""
+    widths = bead.widths + height * ROUNDING
+    return _Item(bead.kind, bead.points, False, float(widths.mean()), widths=widths)
 
 
 def _path_islands(islands: list[Polygon], loops: list[list[np.ndarray]], fills: list[_Item]) -> np.ndarray:

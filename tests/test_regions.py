@@ -742,3 +742,19 @@ def test_gap_fill_is_deterministic_and_keeps_hole_walls():
         loops_b = [p.points for p in b.paths if p.kind in ("external_perimeter", "perimeter")]
         assert len(loops_a) == len(loops_b)
         assert all(np.array_equal(x, y) for x, y in zip(sorted(loops_a, key=len), sorted(loops_b, key=len)))
+
+
+def test_gap_fill_beads_fill_their_gap_by_volume():
+    """A gap w wide between its neighbours' bead edges gets w·h of plastic per mm of path (the
+    h·(1 − π/4) overlap every pair of neighbouring beads shares is added to its width, as
+    PrusaSlicer's gap fill does), so even the narrowest gap on the thickest layer has a positive
+    cross-section."""
+    from gcodegen.bead import cross_section_area
+    from gcodegen.regions import RegionParams, _Bead, _gap_item
+
+    narrowest = RegionParams().gap_fill_min_width
+    skeleton = np.array([narrowest, 0.2, 0.45, 0.8])
+    for h in (0.05, 0.2, 0.3):
+        item = _gap_item(_Bead("gap_fill", np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]), skeleton), h)
+        np.testing.assert_allclose(cross_section_area(item.widths, h), skeleton * h, rtol=1e-12)
+        assert (cross_section_area(item.widths, h) > 0).all()
