@@ -563,18 +563,23 @@ def _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width) -> _Cuts:
 
 
 def _vertical_cuts(solid, center, depth, disc_r, disc_o, rays, width) -> _Cuts:
-    """One cut per layer the depth meets (module doc)."""
+    """One cut per stadium slice of every layer the depth meets (module doc): each layer's region is clipped
+    to the disc's box once, and layers printed alike (same material in the box, same height) are measured
+    once per slice."""
     outer = disc_o.bounds[2]
     ts, weights, layers, pieces = _vertical_stations(solid, float(center[2]), depth)
+    x, y = float(center[0]), float(center[1])
+    bounds = (x - outer, y - outer, x + outer, y + outer)
+    fulls = {}
+    for li in np.unique(layers).tolist():
+        full = affinity.translate(shapely.clip_by_rect(solid.regions[li], *bounds), -x, -y)
+        fulls[li] = (full, shapely.to_wkb(full), float(solid.heights[li]))
     results, seen = [], {}
-    for t, li, k in zip(ts, layers, pieces):
-        point = center + np.array([0.0, 0.0, t])
-        full, h = section(solid, point, [0.0, 0.0, 1.0], outer)
-        key = (shapely.to_wkb(full), h, k)  # layers printed alike (same paths, same height) measure alike
+    for li, k in zip(layers.tolist(), pieces.tolist()):
+        full, wkb, h = fulls[li]
+        key = (wkb, h, k)
         if key not in seen:
-            region = solid.slice_region(int(li), int(k))
-            sliced = affinity.translate(shapely.clip_by_rect(region, point[0] - outer, point[1] - outer, point[0] + outer,
-                                                             point[1] + outer), -point[0], -point[1])
+            sliced = affinity.translate(solid.slice_region_in(li, k, bounds), -x, -y)
             seen[key] = (*error_areas(sliced, disc_r, disc_o), full, h)
         results.append(seen[key])
     return _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width)

@@ -79,6 +79,17 @@ class PrintedSolid:
             cache[(i, k)] = region if region.is_empty or recess < 1e-7 else shapely.buffer(region, -recess, quad_segs=8)
         return cache[(i, k)]
 
+    def slice_region_in(self, i: int, k: int, bounds) -> object:
+        """`slice_region(i, k)` within the box bounds (xmin, ymin, xmax, ymax), mm, at the cost of the box's
+        material only: the region clipped to the box grown by the recess, eroded, clipped to the box (erosion
+        by ρ at a point depends on the region within ρ of it, so the result equals the whole region's)."""
+        region, recess = self.regions[i], float(SLICE_RECESS[k] * self.heights[i])
+        x0, y0, x1, y1 = bounds
+        if region.is_empty or recess < 1e-7:
+            return shapely.clip_by_rect(region, x0, y0, x1, y1)
+        grown = shapely.clip_by_rect(region, x0 - 2 * recess, y0 - 2 * recess, x1 + 2 * recess, y1 + 2 * recess)
+        return shapely.clip_by_rect(shapely.buffer(grown, -recess, quad_segs=8), x0, y0, x1, y1)
+
 
 def layer_levels(paths: Toolpaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tops (L,), heights (L,), layer index of each move (N,)) — see the module docstring."""
