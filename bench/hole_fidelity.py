@@ -16,7 +16,7 @@ with; for the real parts (/work/shared/models) the holes holeopt.holes finds. Th
 G-code's machine frame (ours: the summary's rotation and bed offset; PrusaSlicer: its bounding-box
 centre at --center, resting on z = 0) and measured with twin.measure_holes (dense cuts; error = material
 inside the hole + wall void open to it, mm³; pin = the largest pin that passes, mm). floor = the same
-error of the STL's own faceted wall (twin.faceting_floor). --reference: the CSG parts' holes in our run
+error of the STL's own faceted wall (twin.faceting_floor, cuts FLOOR_DZ apart). --reference: the CSG parts' holes in our run
 also by tests/reference/hole_voxels.py (scan lines REFERENCE_DV apart). Print times: gcodegen.estimate with the
 MK3S limits on all three files; layers: the layer changes in the file.
 
@@ -46,6 +46,9 @@ from common import MODELS, fmt, load_note, machine_info, markdown_table  # noqa:
 CSG_PARTS = ("trestle", "gearbox", "bracket", "cross_bores", "tube_radial_hole")
 PS_CENTER = (100.0, 100.0)
 ANNULUS = 0.5
+#: spacing of the faceting floor's cuts along each hole, mm (the library's 5 cuts miss how much of a hole
+#: that crosses a slot or pocket is open: y-belt-idler's CH4, open over 9.5 of its 14 mm: 48.9 mm³ at 5 cuts, 55.3 at 0.1 mm, the prints 55.8–56.9)
+FLOOR_DZ = 0.1
 #: scan-line spacing of the reference, mm (its default 0.0025 is four times slower)
 REFERENCE_DV = 0.005
 
@@ -153,7 +156,8 @@ def bench_part(name: str, stl: str, kind: str, work: str, reference: bool, varia
     else:
         triangles, holes = detected_holes(stl)
     vertices = triangles.reshape(-1, 3)
-    floors = [faceting_floor(triangles, h["center"], h["axis"], h["diameter"], h["depth"], ANNULUS) for h in holes]
+    floors = [faceting_floor(triangles, h["center"], h["axis"], h["diameter"], h["depth"], ANNULUS,
+                             cuts=max(5, int(np.ceil(h["depth"] / FLOOR_DZ)))) for h in holes]
     row = {"name": name, "kind": kind, "holes": [dict(h, floor=round(f, 4)) for h, f in zip(holes, floors)], "runs": {}}
     if not holes:
         return row

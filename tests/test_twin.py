@@ -285,3 +285,24 @@ def test_arcs_print_like_the_same_circles_as_lines(clockwise, form):
     assert abs(res.d_inscribed - 2 * r) < 0.03 and abs(res.d_inscribed - lines.d_inscribed) < 0.02
     assert res.dev_max < 0.03
 
+
+
+def test_faceting_floor_of_a_polygon_hole_and_of_one_crossing_a_pocket():
+    """The floor is the STL's own hole error: an n-gon through hole misses (π r² − n/2·r²·sin(2π/n))·L of the
+    design disc; a closed pocket around the hole over 1 mm of its depth (the annulus there open to the hole)
+    adds the annulus area × 1 mm — seen by cuts 0.1 mm apart, between two of the 5 default cuts."""
+    pytest.importorskip("manifold3d")
+    from tests.fixtures.parts import TO_Z, box, cylinder, subtract, to_triangles
+    from twin import faceting_floor
+
+    r, n, depth, annulus = 2.0, 24, 10.0, 0.5
+    polygon = (np.pi * r * r - n / 2 * r * r * np.sin(2 * np.pi / n)) * depth
+    ring = np.pi * ((r + annulus) ** 2 - r * r)
+    hole = cylinder((0, 0, -1), TO_Z, r, depth + 2, n)
+    plain = to_triangles(subtract(box((-5, -5, 0), (5, 5, depth)), [hole]))
+    pocket = to_triangles(subtract(box((-5, -5, 0), (5, 5, depth)), [hole, box((-4, -4, 5.5), (4, 4, 6.5))]))
+    centre, axis = [0.0, 0.0, depth / 2], [0.0, 0.0, 1.0]
+    assert faceting_floor(plain, centre, axis, 2 * r, depth, annulus) == pytest.approx(polygon, rel=0.02)
+    assert faceting_floor(plain, centre, axis, 2 * r, depth, annulus, cuts=100) == pytest.approx(polygon, rel=0.02)
+    dense = faceting_floor(pocket, centre, axis, 2 * r, depth, annulus, cuts=100)
+    assert dense == pytest.approx(polygon * 0.9 + ring * 1.0, rel=0.03)

@@ -690,8 +690,10 @@ def _summarise(name, diameter, depth, s, cuts: _Cuts, ve_summary, floor) -> Hole
 
 def faceting_floor(triangles, center, axis, diameter: float, depth: float, annulus: float = 0.5, cuts: int = 5) -> float:
     """Error (a) + (b) of the model's own wall, mm³: the faceted STL (triangles (F, 3, 3), same frame as the
-    hole) cut at `cuts` stations across the middle 80 % of the depth, measured like a print (error_areas)
-    and integrated over the depth. A polygon inscribed in the circle gives ≈ (π r² − n/2·r²·sin(2π/n))·L."""
+    hole) cut at the midpoints of `cuts` equal cells of the depth (5: at ±0.4, ±0.2, 0 × L), measured like a
+    print (error_areas) and integrated over the depth (midpoint rule). A polygon inscribed in the circle
+    gives ≈ (π r² − n/2·r²·sin(2π/n))·L; a hole that crosses open space (a slot, a bearing pocket) needs
+    cuts about a layer apart to see how much of its depth is open."""
     tri = np.asarray(triangles, dtype=np.float64)
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
@@ -701,7 +703,7 @@ def faceting_floor(triangles, center, axis, diameter: float, depth: float, annul
     r = diameter / 2.0
     disc_r, disc_o = _discs(r, r + annulus)
     total = []
-    for t in np.linspace(-0.4, 0.4, cuts) * depth + 1e-4 * math.pi:  # off the round numbers vertex rings lie on
+    for t in np.linspace(-0.5 + 0.5 / cuts, 0.5 - 0.5 / cuts, cuts) * depth + 1e-4 * math.pi:  # off the round numbers vertex rings lie on
         p = np.asarray(center, dtype=np.float64) + t * a
         g = mesh_section(tri, p, a, e1, e2)
         inside, opened, _ = error_areas(g, disc_r, disc_o)
