@@ -24,6 +24,7 @@ Goal (issue 15): on every part total hole error ≤ 0.5 × ps0.2 and ≤ ps0.1, 
 
     PYTHONPATH=. python bench/hole_fidelity.py [--parts a,b] [--no-models] [--reference] [--variants]
         [--keep DIR] [--json OUT.json] [--markdown OUT.md]
+    PYTHONPATH=. python bench/hole_fidelity.py --tables-from A.json B.json [--markdown OUT.md]
 """
 
 from __future__ import annotations
@@ -148,16 +149,24 @@ def estimate(gcode: str) -> float:
     return round(float(estimate_file(gcode, limits, flavor).total_s), 1)
 
 
-def bench_part(name: str, stl: str, kind: str, work: str, reference: bool, variants: bool, log=print) -> dict:
+def part_holes(name: str, stl: str, kind: str):
+    """(triangles (F, 3, 3), holes) of a part: the CSG truth or the holes holeopt finds."""
+    return truth_holes(name) if kind == "csg" else detected_holes(stl)
+
+
+def floors_of(triangles, holes) -> list:
+    """Per hole the faceting floor (twin.faceting_floor), cuts FLOOR_DZ apart along the hole, mm³."""
     from twin import faceting_floor
 
-    if kind == "csg":
-        triangles, holes = truth_holes(name)
-    else:
-        triangles, holes = detected_holes(stl)
+    return [faceting_floor(triangles, h["center"], h["axis"], h["diameter"], h["depth"], ANNULUS,
+                           cuts=max(5, int(np.ceil(h["depth"] / FLOOR_DZ)))) for h in holes]
+
+
+def bench_part(name: str, stl: str, kind: str, work: str, reference: bool, variants: bool, log=print,
+               prusaslicer: bool = True) -> dict:
+    triangles, holes = part_holes(name, stl, kind)
     vertices = triangles.reshape(-1, 3)
-    floors = [faceting_floor(triangles, h["center"], h["axis"], h["diameter"], h["depth"], ANNULUS,
-                             cuts=max(5, int(np.ceil(h["depth"] / FLOOR_DZ)))) for h in holes]
+    floors = floors_of(triangles, holes)
     row = {"name": name, "kind": kind, "holes": [dict(h, floor=round(f, 4)) for h, f in zip(holes, floors)], "runs": {}}
     if not holes:
         return row
@@ -170,8 +179,9 @@ def bench_part(name: str, stl: str, kind: str, work: str, reference: bool, varia
         frame = machine_frame(holes, vertices, doc["orientation"]["rotation"], doc["gcode"]["offset"])
         row["runs"][key] = measure(out, frame, floors, reference and key == "ours")
         row["runs"][key]["rotation"] = doc["orientation"]["rotation"]
+        row["runs"][key]["offset"] = doc["gcode"]["offset"]
         row["runs"][key]["hole_layers"] = hole_layer_heights(out, frame)
-    for height in (0.2, 0.1):
+    for height in (0.2, 0.1) if prusaslicer else ():
         key = f"ps{height:g}"
         out = os.path.join(work, f"{name}.{key}.gcode")
         t0 = time.perf_counter()
@@ -204,6 +214,12 @@ def _sum(run, key="vol_error"):
     return float(sum(h[key] or 0.0 for h in run["holes"]))
 
 
+def _above_floor(row, key: str) -> float:
+    """Σ over the holes of (error − the STL's own error), mm³: what the print adds to the model's faceting
+    and to design cylinders that cross open space (a slot the hole passes through counts in every print)."""
+    return float(sum((h["vol_error"] or 0.0) - (t["floor"] or 0.0) for h, t in zip(row["runs"][key]["holes"], row["holes"])))
+
+
 def goal(row) -> tuple[bool, str]:
     r = row["runs"]
     ours, p2, p1 = _sum(r["ours"]), _sum(r["ps0.2"]), _sum(r["ps0.1"])
@@ -225,20 +241,22 @@ def tables(result: dict) -> str:
     rows = []
     for row in result["parts"]:
         if not row["runs"]:
-            rows.append([row["name"], "0", "–", "–", "–", "–", "–", "–", "–", "–", "no holes"])
+            rows.append([row["name"], "0", "–", "–", "–", "–", "–", "–", "–", "–", "–", "no holes"])
             continue
         r = row["runs"]
         ours, p2, p1 = _sum(r["ours"]), _sum(r["ps0.2"]), _sum(r["ps0.1"])
         ok, why = goal(row)
         cusp = f"{_sum(r['ours_cusp']):.2f}" if "ours_cusp" in r else "–"
+        above = [_above_floor(row, k) for k in ("ours", "ps0.2", "ps0.1")]
         rows.append([row["name"], str(len(row["holes"])), f"{ours:.2f}", cusp, f"{p2:.2f}", f"{p1:.2f}",
                      f"{ours / p2:.2f}" if p2 else "–", f"{ours / p1:.2f}" if p1 else "–",
+                     " / ".join(f"{a:.2f}" for a in above),
                      f"{r['ours']['layers']} / {r['ps0.2']['layers']} / {r['ps0.1']['layers']}",
                      f"{r['ours']['time_s'] / 60:.1f} / {r['ps0.2']['time_s'] / 60:.1f} / {r['ps0.1']['time_s'] / 60:.1f}"
                      f" ({r['ours']['time_s'] / r['ps0.1']['time_s']:.2f})", why])
     out.append(markdown_table(["part", "holes", "ours mm³", "ours (cusp rule)", "ps0.2", "ps0.1", "ours/ps0.2", "ours/ps0.1",
-                               "layers ours / ps0.2 / ps0.1", "time min ours / ps0.2 / ps0.1 (ours/ps0.1)", "goal"], rows,
-                              "lrrrrrrrrrl"))
+                               "above floor ours / ps0.2 / ps0.1", "layers ours / ps0.2 / ps0.1",
+                               "time min ours / ps0.2 / ps0.1 (ours/ps0.1)", "goal"], rows, "lrrrrrrrrrrl"))
     for row in result["parts"]:
         if not row["runs"]:
             continue
@@ -269,7 +287,13 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", metavar="DIR", help="keep the G-code files here")
     ap.add_argument("--json", metavar="OUT.json")
     ap.add_argument("--markdown", metavar="OUT.md")
+    ap.add_argument("--ours-only", action="store_true", help="no PrusaSlicer runs (their rows from an earlier --json, by --tables-from)")
+    ap.add_argument("--tables-from", metavar="IN.json", nargs="+",
+                    help="no runs: the tables of earlier --json results, a later file's runs of a part replacing an earlier's; "
+                         "floors recomputed from the STLs")
     args = ap.parse_args(argv)
+    if args.tables_from:
+        return write_tables(tables_from(args.tables_from), args.markdown)
     from tests.fixtures.parts import all_parts, save_part
 
     work = args.keep or tempfile.mkdtemp(prefix="hole_fidelity_")
@@ -288,14 +312,40 @@ def main(argv=None) -> int:
     result = {"machine": machine_info(), "load": load_note(), "parts": []}
     for name, path, kind in parts:
         print(f"{name} ({kind})", flush=True)
-        result["parts"].append(bench_part(name, path, kind, work, args.reference and kind == "csg", args.variants))
+        result["parts"].append(bench_part(name, path, kind, work, args.reference and kind == "csg", args.variants,
+                                          prusaslicer=not args.ours_only))
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
                 json.dump(result, handle, indent=1)
+    return write_tables(result, args.markdown)
+
+
+def tables_from(paths: list) -> dict:
+    """The parts of earlier --json results, each hole's floor recomputed (floors_of) from its STL."""
+    from tests.fixtures.parts import all_parts
+
+    by_name = {}
+    for path in paths:
+        with open(path, encoding="utf-8") as handle:
+            for row in json.load(handle)["parts"]:
+                if row["name"] in by_name:
+                    by_name[row["name"]]["runs"].update(row["runs"])
+                else:
+                    by_name[row["name"]] = row
+    parts = list(by_name.values())
+    for row in parts:
+        stl = os.path.join(MODELS, row["name"] + ".stl")
+        triangles, holes = part_holes(row["name"], stl, row["kind"]) if row["kind"] == "real" or row["name"] in all_parts() else (None, None)
+        for h, f in zip(row["holes"], floors_of(triangles, holes)):
+            h["floor"] = round(f, 4)
+    return {"parts": parts}
+
+
+def write_tables(result: dict, markdown: str | None) -> int:
     text = tables(result)
     print(text)
-    if args.markdown:
-        with open(args.markdown, "w", encoding="utf-8") as handle:
+    if markdown:
+        with open(markdown, "w", encoding="utf-8") as handle:
             handle.write(text + "\n")
     return 0
 

@@ -44,7 +44,11 @@ whose length is not reachable) the lower-priority boundary is dropped — priori
 ends and the first-layer top (never dropped) > flat heights (larger area first) > hole range ends
 — and the zones on both sides merge. Dropping a hole range end loses nothing in accuracy: a
 merged zone still applies the holes' cusp rule to every layer. Dropped flat heights are returned as
-misalignments ``(z_wanted, z_got, area)``.
+misalignments ``(z_wanted, z_got, area)``. A zone whose layers are all d_min (a fine hole's range) and whose
+length is no multiple of d_min is made feasible by merging its last m + 1 layers into m (m ≤ 16): layers up
+to FINE_STRETCH (1/16) thicker than d_min, on the fine holes' walls only, so that a blind hole's end or a flat
+face stays a boundary instead of falling inside a layer (the bridge over a blind hole's end then no longer
+prints up to a layer into the hole).
 """
 
 from __future__ import annotations
@@ -72,6 +76,9 @@ DEFAULT_FIRST_LAYER = 0.2
 _TOL = 1e-9
 #: how many last layers of a zone an even re-split may span before the capped fallback
 _MAX_RESPLIT = 16
+#: a fine hole's layers (d_min) may be this much thicker where a run of them must end on a boundary that is
+#: no multiple of d_min away (_merged_tail: m + 1 layers as m, m ≤ _MAX_RESPLIT): 0.07 → at most 0.0744 mm
+FINE_STRETCH = 1.0 / _MAX_RESPLIT
 #: a layer table may have at most this many layers (part height / smallest layer height, checked before
 #: planning): more is an STL in the wrong units or a layer height no printer makes, and would run for hours
 MAX_LAYERS = 100_000
@@ -498,15 +505,25 @@ def hole_aware_layers(
             ranges[i] = zlo[idx].min(), zhi[idx].max()
     all_hole = np.concatenate(hole_index) if hole_index else np.zeros(0, dtype=np.int64)
     fine = [hole_index[i] for i in fine_holes if 0 <= i < len(hole_index)]
-    if fine:  # |n_z| raised to δ/d_min on their walls: the rule d·|n_z| ≤ δ then gives exactly d_min there
-        nz = nz.copy()
+    # the rule the march follows and the one a zone's merged tail is checked against (_merged_tail): on the
+    # fine holes' walls |n_z| is raised to δ/d_min (the march then gives exactly d_min there) and, for the
+    # check, to δ/(d_min·(1 + FINE_STRETCH)) (a run of d_min layers may stretch that much to end on a boundary)
+    march_nz, check_nz = nz, nz
+    if fine:
         idx = np.concatenate(fine)
-        nz[idx] = np.maximum(nz[idx], cusp / d_min)
-    hole_struct = _struct(zlo, zhi, nz, steep, all_hole)
-    all_struct = _struct(zlo, zhi, nz, steep) if rest == "cusp" else None
+        march_nz, check_nz = nz.copy(), nz.copy()
+        march_nz[idx] = np.maximum(nz[idx], cusp / d_min)
+        check_nz[idx] = np.maximum(nz[idx], cusp / (d_min * (1.0 + FINE_STRETCH)))
+
+    def structs(index=None) -> tuple[_StabMax, _StabMax]:
+        march = _struct(zlo, zhi, march_nz, steep, index)
+        return march, (_struct(zlo, zhi, check_nz, steep, index) if fine else march)
+
+    hole_struct = structs(all_hole)
+    all_struct = structs() if rest == "cusp" else None
     covered = _union([(a, b) for a, b in ranges if np.isfinite(a) and b > a])
 
-    def rule(zs: float, ze: float) -> _StabMax:
+    def rule(zs: float, ze: float) -> tuple[_StabMax, _StabMax]:
         if rest == "cusp" and not any(a <= zs + _TOL and ze <= b + _TOL for a, b in covered):
             return all_struct
         return hole_struct
@@ -655,7 +672,7 @@ def _select_and_plan(first, candidates, rule, d_min, d_max, delta, exceptions) -
             zones.pop()  # drop the start: merge with the zone below
             starts.pop()
         else:
-            tops = _forced_zone(zs, end.z, rule(zs, end.z), d_min, d_max, delta, exceptions)
+            tops = _forced_zone(zs, end.z, rule(zs, end.z)[0], d_min, d_max, delta, exceptions)
             zones.append(_Zone(zs, end.z, tops))
             starts.append(end)
             i += 1
@@ -686,8 +703,11 @@ def _allowed(struct, bottoms, tops, d_min, delta) -> bool:
     return bool(np.all((h <= d_min + _TOL) | (h * m <= delta + _TOL)))
 
 
-def _plan_zone(zs, ze, struct, d_min, d_max, delta) -> list[float] | None:
-    """Fewest layers from zs to ze under the rule, heights in [d_min, d_max]; None if impossible."""
+def _plan_zone(zs, ze, rules, d_min, d_max, delta) -> list[float] | None:
+    """Fewest layers from zs to ze under the rule, heights in [d_min, d_max]; None if impossible.
+
+    rules: (march, check) — the rule the greedy march follows and the one a merged tail must pass."""
+    struct, check = rules
     length = ze - zs
     if length < d_min - _TOL:
         return None
@@ -697,7 +717,7 @@ def _plan_zone(zs, ze, struct, d_min, d_max, delta) -> list[float] | None:
     if ze - below >= d_min - _TOL:
         return tops
     if zs + k * d_min > ze + _TOL:
-        return None
+        return _merged_tail(zs, ze, tops, check, d_min, d_max, delta)
     # the last layer is thinner than d_min: re-split the last m + 1 layers evenly
     positions = [zs] + tops
     for m in range(1, min(k - 1, _MAX_RESPLIT) + 1):
@@ -714,6 +734,26 @@ def _plan_zone(zs, ze, struct, d_min, d_max, delta) -> list[float] | None:
     capped = [min(tops[j], ze - (k - 1 - j) * d_min) for j in range(k)]
     capped[-1] = ze
     return capped
+
+
+def _merged_tail(zs, ze, tops, check, d_min, d_max, delta) -> list[float] | None:
+    """The last m + 1 greedy layers of a zone as m even ones, for the largest m ≤ _MAX_RESPLIT whose layers
+    pass `check`; None when none does. Under the march's own rule this never passes (the greedy march is the
+    farthest in k − 1 layers); with the fine holes' stretch it lets a run of d_min layers whose length is no
+    multiple of d_min end on its boundary (a blind hole's end, a flat face) with layers ≤ FINE_STRETCH thicker."""
+    positions = [zs] + list(tops)
+    k = len(tops)
+    for m in range(min(k - 1, _MAX_RESPLIT), 0, -1):
+        base = positions[k - 1 - m]
+        h = (ze - base) / m
+        if h > d_max + _TOL:
+            return None
+        new = base + h * np.arange(1, m + 1)
+        new[-1] = ze
+        lower = np.concatenate([[base], new[:-1]])
+        if _allowed(check, lower, new, d_min, delta):
+            return list(tops[: k - 1 - m]) + [float(v) for v in new]
+    return None
 
 
 def _forced_zone(zs, ze, struct, d_min, d_max, delta, exceptions) -> list[float]:
