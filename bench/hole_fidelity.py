@@ -317,6 +317,9 @@ def main(argv=None) -> int:
         if args.json:
             with open(args.json, "w", encoding="utf-8") as handle:
                 json.dump(result, handle, indent=1)
+    if args.ours_only:  # the tables need the PrusaSlicer rows
+        print(f"--ours-only: tables by --tables-from EARLIER.json {args.json or 'OUT.json'}")
+        return 0
     return write_tables(result, args.markdown)
 
 
