@@ -515,3 +515,22 @@ def test_layer_table_on_200k_facets():
     every, per_hole = cusp_heights(mesh, table, holes)
     assert table.count > 700
     assert every.shape == (table.count,) and per_hole.shape == (8, table.count)
+
+
+def test_fine_hole_run_ends_on_a_blind_end_that_is_no_multiple_of_d_min_away():
+    """A vertical blind hole printed at d_min (fine_holes) from z = 1.23 to the top at 5.0 (3.77 mm: 53.86 × 0.07):
+    both its ends are layer boundaries, with layers at most 1/16 thicker than d_min on its wall — before, the
+    zone was infeasible and the blind end fell inside a layer (endstop-block's bridge into its hole)."""
+    from holeopt.layers import FINE_STRETCH
+
+    d_min = 0.07
+    mesh, (_, wall, _) = assemble(box([-5, -5, 0], [5, 5, 5.0]), cylinder([0, 0, 3.115], 1.5, 3.77), [flat(1.23, x0=-0.5)])
+    table, misaligned = hole_aware_layers(mesh, [wall], d_min, 0.25, 0.1, 0.2, flat_face_heights(mesh), fine_holes=[0])
+    check_table(table, 5.0)
+    assert misaligned == () and table.report.misaligned_hole_bounds == ()
+    assert np.min(np.abs(table.tops - 1.23)) < 1e-9
+    fine = in_range(table, 1.23, 5.0)
+    assert fine.sum() >= 50
+    assert np.all(table.heights[fine] >= d_min - 1e-9)
+    assert np.all(table.heights[fine] <= d_min * (1 + FINE_STRETCH) + 1e-9)
+    assert np.sum(table.heights[fine] > d_min + 1e-9) <= 16  # only the run's tail stretches
