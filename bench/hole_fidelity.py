@@ -325,8 +325,6 @@ def main(argv=None) -> int:
 
 def tables_from(paths: list) -> dict:
     """The parts of earlier --json results, each hole's floor recomputed (floors_of) from its STL."""
-    from tests.fixtures.parts import all_parts
-
     by_name = {}
     for path in paths:
         with open(path, encoding="utf-8") as handle:
@@ -338,7 +336,7 @@ def tables_from(paths: list) -> dict:
     parts = list(by_name.values())
     for row in parts:
         stl = os.path.join(MODELS, row["name"] + ".stl")
-        triangles, holes = part_holes(row["name"], stl, row["kind"]) if row["kind"] == "real" or row["name"] in all_parts() else (None, None)
+        triangles, holes = part_holes(row["name"], stl, row["kind"])
         for h, f in zip(row["holes"], floors_of(triangles, holes)):
             h["floor"] = round(f, 4)
     return {"parts": parts}
