@@ -563,18 +563,23 @@ def _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width) -> _Cuts:
 
 
 def _vertical_cuts(solid, center, depth, disc_r, disc_o, rays, width) -> _Cuts:
-    """One cut per layer the depth meets (module doc)."""
+    """One cut per stadium slice of every layer the depth meets (module doc): each layer's region is clipped
+    to the disc's box once, and layers printed alike (same material in the box, same height) are measured
+    once per slice."""
     outer = disc_o.bounds[2]
     ts, weights, layers, pieces = _vertical_stations(solid, float(center[2]), depth)
+    x, y = float(center[0]), float(center[1])
+    bounds = (x - outer, y - outer, x + outer, y + outer)
+    fulls = {}
+    for li in np.unique(layers).tolist():
+        full = affinity.translate(shapely.clip_by_rect(solid.regions[li], *bounds), -x, -y)
+        fulls[li] = (full, shapely.to_wkb(full), float(solid.heights[li]))
     results, seen = [], {}
-    for t, li, k in zip(ts, layers, pieces):
-        point = center + np.array([0.0, 0.0, t])
-        full, h = section(solid, point, [0.0, 0.0, 1.0], outer)
-        key = (shapely.to_wkb(full), h, k)  # layers printed alike (same paths, same height) measure alike
+    for li, k in zip(layers.tolist(), pieces.tolist()):
+        full, wkb, h = fulls[li]
+        key = (wkb, h, k)
         if key not in seen:
-            region = solid.slice_region(int(li), int(k))
-            sliced = affinity.translate(shapely.clip_by_rect(region, point[0] - outer, point[1] - outer, point[0] + outer,
-                                                             point[1] + outer), -point[0], -point[1])
+            sliced = affinity.translate(solid.slice_region_in(li, k, bounds), -x, -y)
             seen[key] = (*error_areas(sliced, disc_r, disc_o), full, h)
         results.append(seen[key])
     return _polygon_cuts(ts, weights, results, disc_r, disc_o, rays, width)
@@ -685,8 +690,10 @@ def _summarise(name, diameter, depth, s, cuts: _Cuts, ve_summary, floor) -> Hole
 
 def faceting_floor(triangles, center, axis, diameter: float, depth: float, annulus: float = 0.5, cuts: int = 5) -> float:
     """Error (a) + (b) of the model's own wall, mm³: the faceted STL (triangles (F, 3, 3), same frame as the
-    hole) cut at `cuts` stations across the middle 80 % of the depth, measured like a print (error_areas)
-    and integrated over the depth. A polygon inscribed in the circle gives ≈ (π r² − n/2·r²·sin(2π/n))·L."""
+    hole) cut at the midpoints of `cuts` equal cells of the depth (5: at ±0.4, ±0.2, 0 × L), measured like a
+    print (error_areas) and integrated over the depth (midpoint rule). A polygon inscribed in the circle
+    gives ≈ (π r² − n/2·r²·sin(2π/n))·L; a hole that crosses open space (a slot, a bearing pocket) needs
+    cuts about a layer apart to see how much of its depth is open."""
     tri = np.asarray(triangles, dtype=np.float64)
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
@@ -696,7 +703,7 @@ def faceting_floor(triangles, center, axis, diameter: float, depth: float, annul
     r = diameter / 2.0
     disc_r, disc_o = _discs(r, r + annulus)
     total = []
-    for t in np.linspace(-0.4, 0.4, cuts) * depth + 1e-4 * math.pi:  # off the round numbers vertex rings lie on
+    for t in np.linspace(-0.5 + 0.5 / cuts, 0.5 - 0.5 / cuts, cuts) * depth + 1e-4 * math.pi:  # off the round numbers vertex rings lie on
         p = np.asarray(center, dtype=np.float64) + t * a
         g = mesh_section(tri, p, a, e1, e2)
         inside, opened, _ = error_areas(g, disc_r, disc_o)
