@@ -52,6 +52,34 @@ def read_xwd(path: Path) -> np.ndarray:
     return pixels[..., [2, 1, 0]] if byte_order == 0 else pixels[..., [1, 2, 3]]
 
 
+#: test modules whose tests share costly module-scoped fixtures (a slice, a PrusaSlicer or Cura run):
+#: under pytest-xdist each goes whole to one worker, so each fixture is built once
+ONE_WORKER_MODULES = frozenset({
+    "test_cli.py",  # quick_slice
+    "test_cura_plugin.py",  # cura_run: real Cura under Xvfb
+    "test_estimate.py",  # rendered: five slices
+    "test_hole_fidelity.py",  # prusaslicer_block
+    "test_hosts.py",  # prusa, voron
+    "test_report.py",  # report_dir, analysis
+})
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """`pytest -n N` (pyproject's addopts: -n auto): each test to any free worker, except that the tests
+    of a module in ONE_WORKER_MODULES go together (largest such modules first)."""
+    if config.getvalue("dist") != "load":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class ModuleOrTestScheduling(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            module = nodeid.split("::", 1)[0]
+            return module if module.rsplit("/", 1)[-1] in ONE_WORKER_MODULES else nodeid
+
+    return ModuleOrTestScheduling(config, log)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     """With STL2GCODE_NO_SKIPS set (CI, where every program and ../shared are present), a skipped

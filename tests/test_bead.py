@@ -72,7 +72,8 @@ def test_prusaslicer_gcode_extrudes_our_bead(tmp_path):
     m.vectors = v[f]
     m.save(str(tmp_path / "block.stl"))
     out = tmp_path / "block.gcode"
-    run = subprocess.run([exe, "--export-gcode", "--layer-height", "0.2", "--first-layer-height", "0.2", "--use-relative-e-distances",
+    run = subprocess.run([exe, "--datadir", str(tmp_path / "ps"),  # a config folder of its own (xdist workers)
+                          "--export-gcode", "--layer-height", "0.2", "--first-layer-height", "0.2", "--use-relative-e-distances",
                           "--gcode-comments", "--center", "100,100", "-o", str(out), str(tmp_path / "block.stl")],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-500:]

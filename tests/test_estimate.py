@@ -572,7 +572,8 @@ def test_matches_prusaslicer_on_a_box(tmp_path):
     )
     out = tmp_path / "box.gcode"
     proc = subprocess.run(
-        ["prusa-slicer", "--export-gcode", "--load", str(ini), "--center", "100,100", str(stl), "-o", str(out)],
+        ["prusa-slicer", "--datadir", str(tmp_path / "ps"), "--export-gcode", "--load", str(ini), "--center", "100,100",
+         str(stl), "-o", str(out)],
         capture_output=True,
         text=True,
         timeout=120,

@@ -32,7 +32,8 @@ def prusaslicer_block(tmp_path_factory):
     base = tmp_path_factory.mktemp("holes")
     _block_stl(base / "block.stl")
     out = base / "block.gcode"
-    run = subprocess.run([exe, "--export-gcode", "--layer-height", "0.2", "--first-layer-height", "0.2", "--center", "100,100",
+    run = subprocess.run([exe, "--datadir", str(base / "ps"),  # a config folder of its own (xdist workers)
+                          "--export-gcode", "--layer-height", "0.2", "--first-layer-height", "0.2", "--center", "100,100",
                           "-o", str(out), str(base / "block.stl")], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-500:]
     # the block (centred at 100, 100, resting on z = 0): holes in machine coordinates
