@@ -53,6 +53,19 @@ def slice_summary(stl, tmp_path, *extra, name="p") -> tuple[dict, bytes]:
     return json.loads(summary.read_text()), out.read_bytes()
 
 
+def slice_gcode(stl, tmp_path, *extra, name="p") -> bytes:
+    """The G-code alone (no --summary: its digital twin of every hole is a third of a slicing run)."""
+    out = tmp_path / f"{name}.gcode"
+    assert main([str(stl), "-o", str(out), *map(str, extra)]) == 0
+    return out.read_bytes()
+
+
+@pytest.fixture(scope="module")
+def quick_slice(notched_cube, tmp_path_factory) -> tuple[dict, bytes]:
+    """(summary, G-code) of the notched cube sliced with QUICK, which several tests compare against."""
+    return slice_summary(notched_cube, tmp_path_factory.mktemp("quick"), *QUICK)
+
+
 def test_version_from_the_package_metadata(capsys):
     for argv in (["--version"], ["-V"], ["analyze", "--version"], ["report", "-V"]):
         code, out, _ = run(argv, capsys)
@@ -96,13 +109,13 @@ def test_mistyped_subcommand(tmp_path, capsys):
     assert code == 2 and "unknown command" not in err
 
 
-def test_dash_s_is_set_and_load_is_prusaslicer_config(notched_cube, tmp_path):
-    plain, plain_gcode = slice_summary(notched_cube, tmp_path, *QUICK, name="plain")
-    _, with_set = slice_summary(notched_cube, tmp_path, *QUICK, "--set", "print.perimeters=4", name="set")
-    _, with_s = slice_summary(notched_cube, tmp_path, *QUICK, "-s", "perimeters=4", name="s")
+def test_dash_s_is_set_and_load_is_prusaslicer_config(notched_cube, quick_slice, tmp_path):
+    _, plain_gcode = quick_slice
+    with_set = slice_gcode(notched_cube, tmp_path, *QUICK, "--set", "print.perimeters=4", name="set")
+    with_s = slice_gcode(notched_cube, tmp_path, *QUICK, "-s", "perimeters=4", name="s")
     assert with_s == with_set != plain_gcode
-    _, with_config = slice_summary(notched_cube, tmp_path, *QUICK, "--prusaslicer-config", INI, name="config")
-    _, with_load = slice_summary(notched_cube, tmp_path, *QUICK, "--load", INI, name="load")
+    with_config = slice_gcode(notched_cube, tmp_path, *QUICK, "--prusaslicer-config", INI, name="config")
+    with_load = slice_gcode(notched_cube, tmp_path, *QUICK, "--load", INI, name="load")
     assert with_load == with_config != plain_gcode
 
 
@@ -141,8 +154,7 @@ def test_help_shows_the_layer_heights_slicing_uses(printer, notched_cube, tmp_pa
     assert shown["--min-layer"] == lay["d_min"] == shown["--layer-height"]
     assert shown["--max-layer"] == lay["d_max"]
     assert shown["--first-layer"] == pytest.approx(lay["table"][0][0])  # the first layer's top
-    _, uniform = slice_summary(notched_cube, tmp_path, "--profile", printer, "--orient", "keep", "--layers", "uniform",
-                               name="u")
+    uniform = slice_gcode(notched_cube, tmp_path, "--profile", printer, "--orient", "keep", "--layers", "uniform", name="u")
     heights = [float(h) for h in re.findall(r"^;HEIGHT:([0-9.]+)$", uniform.decode(), re.M)]
     assert len(heights) > 100 and max(set(heights), key=heights.count) == shown["--layer-height"]
     # analyze analyses with the same limits, and says so in its help
@@ -157,12 +169,12 @@ def test_help_follows_min_layer_and_set(capsys):
     assert _help_layers(["-s", "printer.max_layer_height=0.22"], capsys)["--max-layer"] == 0.22
 
 
-def test_one_orientation_choice_through_every_front_door(notched_cube, tmp_path, capsys):
+def test_one_orientation_choice_through_every_front_door(notched_cube, quick_slice, tmp_path, capsys):
     """slice, report, export-3mf and the PrusaSlicer post-processor all print the orientation the build-time
     tie-break chooses — here not the placement analyze ranks first."""
     from plugin.prusaslicer import postprocess
 
-    doc, gcode = slice_summary(notched_cube, tmp_path, *QUICK)
+    doc, gcode = quick_slice
     o = doc["orientation"]
     chosen = [c for c in o["candidates"] if c["chosen"]]
     assert len(o["candidates"]) == 2 and len(chosen) == 1 and not o["candidates"][0]["chosen"]

@@ -28,14 +28,16 @@ MARLIN_COMMANDS = {
 }
 
 
-def slice_part(tmp_path, name, *extra):
+def slice_part(tmp_path, name, *extra, summary=True):
+    """(G-code, --summary JSON) of a fixture part; with summary=False the JSON is None (and the run
+    skips the summary's digital twin of every hole, a third of its time)."""
     stl = tmp_path / f"{name}.stl"
     save_stl(stl, PARTS[name]().triangles)
     out = tmp_path / f"{name}.gcode"
-    summary = tmp_path / f"{name}.json"
-    code = main([str(stl), "-o", str(out), "--summary", str(summary), *extra])
+    path = tmp_path / f"{name}.json"
+    code = main([str(stl), "-o", str(out), *(["--summary", str(path)] if summary else []), *extra])
     assert code == 0
-    return out.read_text(), json.loads(summary.read_text())
+    return out.read_text(), json.loads(path.read_text()) if summary else None
 
 
 def parsed_lines(text):
@@ -90,17 +92,17 @@ def test_summary_has_the_gcode_block(trestle):
 
 
 def test_same_input_same_bytes(tmp_path):
-    a, _ = slice_part(tmp_path, "counterbore_block")
-    b, _ = slice_part(tmp_path, "counterbore_block")
+    a, _ = slice_part(tmp_path, "counterbore_block", summary=False)
+    b, _ = slice_part(tmp_path, "counterbore_block", summary=False)
     assert a == b
 
 
 def test_worker_count_does_not_change_the_bytes(tmp_path, monkeypatch):
     # bracket: 145 layers, 8 chunks; supports add the lazy interface step between planner and writer
-    one, _ = slice_part(tmp_path, "bracket", "--jobs", "1", "--support", "everywhere")
-    assert one == slice_part(tmp_path, "bracket", "--jobs", "2", "--support", "everywhere")[0]
+    one, _ = slice_part(tmp_path, "bracket", "--jobs", "1", "--support", "everywhere", summary=False)
+    assert one == slice_part(tmp_path, "bracket", "--jobs", "2", "--support", "everywhere", summary=False)[0]
     monkeypatch.setenv("STL2GCODE_JOBS", "3")
-    assert one == slice_part(tmp_path, "bracket", "--support", "everywhere")[0]
+    assert one == slice_part(tmp_path, "bracket", "--support", "everywhere", summary=False)[0]
 
 
 def test_uniform_layers_and_cura_comments(tmp_path):
