@@ -754,12 +754,13 @@ def test_move_blocks_that_disagree_with_their_text_are_caught():
 
 
 #: fixture part, CLI options: marlin2 relative / absolute E, Cura comments, Klipper, Marlin 1,
-#: supports with junction deviation
+#: supports with junction deviation (each in one orientation: the build-time tie-break would slice
+#: the trestle twice, and what is checked here is the writer's items against its text)
 RENDER_CASES = {
-    "mk3s": ("trestle", []),
-    "marlin2-absolute-e-cura": ("trestle", ["--comments", "cura", "--set", "printer.relative_e=false"]),
-    "voron-klipper": ("trestle", ["--profile", "voron24_300"]),
-    "ender3-marlin1": ("trestle", ["--profile", "ender3", "--comments", "cura"]),
+    "mk3s": ("trestle", ["--orient", "keep"]),
+    "marlin2-absolute-e-cura": ("trestle", ["--orient", "keep", "--comments", "cura", "--set", "printer.relative_e=false"]),
+    "voron-klipper": ("trestle", ["--orient", "keep", "--profile", "voron24_300"]),
+    "ender3-marlin1": ("trestle", ["--orient", "keep", "--profile", "ender3", "--comments", "cura"]),
     "supports-jd": ("trestle", ["--orient", "90,0", "--support", "everywhere", "--set", "limits.junction_deviation=0.02"]),
 }
 
