@@ -572,7 +572,8 @@ def test_matches_prusaslicer_on_a_box(tmp_path):
     )
     out = tmp_path / "box.gcode"
     proc = subprocess.run(
-        ["prusa-slicer", "--export-gcode", "--load", str(ini), "--center", "100,100", str(stl), "-o", str(out)],
+        ["prusa-slicer", "--datadir", str(tmp_path / "ps"), "--export-gcode", "--load", str(ini), "--center", "100,100",
+         str(stl), "-o", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -753,12 +754,13 @@ def test_move_blocks_that_disagree_with_their_text_are_caught():
 
 
 #: fixture part, CLI options: marlin2 relative / absolute E, Cura comments, Klipper, Marlin 1,
-#: supports with junction deviation
+#: supports with junction deviation (each in one orientation: the build-time tie-break would slice
+#: the trestle twice, and what is checked here is the writer's items against its text)
 RENDER_CASES = {
-    "mk3s": ("trestle", []),
-    "marlin2-absolute-e-cura": ("trestle", ["--comments", "cura", "--set", "printer.relative_e=false"]),
-    "voron-klipper": ("trestle", ["--profile", "voron24_300"]),
-    "ender3-marlin1": ("trestle", ["--profile", "ender3", "--comments", "cura"]),
+    "mk3s": ("trestle", ["--orient", "keep"]),
+    "marlin2-absolute-e-cura": ("trestle", ["--orient", "keep", "--comments", "cura", "--set", "printer.relative_e=false"]),
+    "voron-klipper": ("trestle", ["--orient", "keep", "--profile", "voron24_300"]),
+    "ender3-marlin1": ("trestle", ["--orient", "keep", "--profile", "ender3", "--comments", "cura"]),
     "supports-jd": ("trestle", ["--orient", "90,0", "--support", "everywhere", "--set", "limits.junction_deviation=0.02"]),
 }
 
