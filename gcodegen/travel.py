@@ -57,6 +57,31 @@ def _straight(a: np.ndarray, b: np.ndarray, leaves: bool) -> Travel:
     return Travel(pts, leaves, float(np.hypot(*(b - a))))
 
 
+class _Region:
+    """A polygon (or multipolygon) prepared for testing many straight segments at once.
+
+    `covers` of a segment that starts in the interior is decided by whether the segment meets the
+    region's boundary (a prepared, indexed segment-intersection test): GEOS's `covers` of a line by a
+    polygon with holes falls back to a full relate of the whole polygon whenever the line meets its
+    boundary, which made rejecting shortcuts most of the cost of combing. The two differ only for a
+    segment that touches the boundary without leaving (here: not covered).
+
+    Attributes:
+        geometry: the prepared polygonal geometry.
+        boundary: its prepared boundary (rings as lines).
+    """
+
+    def __init__(self, geometry: BaseGeometry):
+        self.geometry = geometry
+        shapely.prepare(geometry)
+        self.boundary = geometry.boundary
+        shapely.prepare(self.boundary)
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(m,) True for each of (m, 2) points in the region's interior (not on its boundary)."""
+        return shapely.contains_xy(self.geometry, points[:, 0], points[:, 1])
+
+
 def islands_of(boundaries) -> list[Polygon]:
     """The islands of a LayerPaths.boundaries value (a shapely geometry or a list of (N, 2) rings,
     outer rings counter-clockwise and holes clockwise, as shapely orients them), as polygons."""
@@ -86,30 +111,27 @@ class _Island:
         self.polygon = polygon
         shapely.prepare(polygon)
         self.inset = inset
-        self._comb: list[tuple[Polygon, _Rings]] | None = None
-        self._core: BaseGeometry | None = None
+        self._comb: list[tuple[_Region, _Rings]] | None = None
+        self._core: _Region | None = None
         self.plans: dict[bytes, Travel] = {}
 
     @property
-    def core(self) -> BaseGeometry:
-        """The island shrunk by 2/3 of the inset (one extrusion width with PrusaSlicer's inset),
-        prepared: the comb rings lie inside it, so the pieces that straighten a walk keep off the
+    def core(self) -> _Region:
+        """The island shrunk by 2/3 of the inset (one extrusion width with PrusaSlicer's inset), with
+        its edges: the comb rings lie inside it, so the pieces that straighten a walk keep off the
         outer perimeter's bead."""
         if self._core is None:
-            self._core = self.polygon.buffer(-self.inset / 1.5, quad_segs=QUAD_SEGS)
-            shapely.prepare(self._core)
+            self._core = _Region(self.polygon.buffer(-self.inset / 1.5, quad_segs=QUAD_SEGS))
         return self._core
 
     @property
-    def comb(self) -> list[tuple[Polygon, _Rings]]:
+    def comb(self) -> list[tuple[_Region, _Rings]]:
         """The island shrunk by `inset` (prepared pieces, each with its rings' edges): a combed travel
         walks their rings."""
         if self._comb is None:
             shrunk = self.polygon.buffer(-self.inset, quad_segs=QUAD_SEGS)
             pieces = [g for g in getattr(shrunk, "geoms", [shrunk]) if isinstance(g, Polygon) and not g.is_empty]
-            for g in pieces:
-                shapely.prepare(g)
-            self._comb = [(g, _rings_of(g)) for g in pieces]
+            self._comb = [(_Region(g), _rings_of(g)) for g in pieces]
         return self._comb
 
 
@@ -184,57 +206,87 @@ class LayerTravel:
         if len(same):
             polys = np.array([self.islands[k].polygon for k in ia[same].tolist()], dtype=object)
             inside[same] = shapely.covers(polys, shapely.linestrings(np.stack([starts[same], ends[same]], axis=1)))
-        out = []
+        out: list[Travel | None] = [None] * n
+        todo: list[tuple[int, _Island, bytes]] = []  # travels to comb: row, island, plan key
         for k in range(n):
             a, b = starts[k], ends[k]
             if inside[k] or ia[k] < 0 or ia[k] != ib[k]:
-                out.append(_straight(a, b, not inside[k]))
+                out[k] = _straight(a, b, not inside[k])
                 continue
             island = self.islands[int(ia[k])]
             key = a.tobytes() + b.tobytes()
-            found = island.plans.get(key)
-            if found is None:
-                combed = _comb_path(island, a, b)
-                found = _straight(a, b, True) if combed is None else Travel(combed, False, polyline_length(combed))
-                island.plans[key] = found
-            out.append(found)
+            out[k] = island.plans.get(key)
+            if out[k] is None:
+                todo.append((k, island, key))
+        combed = _comb_paths([(island, starts[k], ends[k]) for k, island, _ in todo])
+        for (k, island, key), path in zip(todo, combed):
+            found = _straight(starts[k], ends[k], True) if path is None else Travel(path, False, polyline_length(path))
+            island.plans[key] = found
+            out[k] = found
         return out
 
 
-def _comb_path(island: _Island, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """(m, 2) path from a to b inside the island, or None when its shrunk boundary cannot join them."""
-    pieces = island.comb
-    if not pieces:
-        return None
-    if len(pieces) > 1:
-        ends = shapely.points(np.array([a, b]))
-        dist = np.array([shapely.distance(piece, ends) for piece, _ in pieces])  # (pieces, 2)
-        pa, pb = int(np.argmin(dist[:, 0])), int(np.argmin(dist[:, 1]))
-        if pa != pb:
-            return None
-    else:
+def _comb_paths(jobs: list[tuple[_Island, np.ndarray, np.ndarray]]) -> list[np.ndarray | None]:
+    """Per (island, a (2,), b (2,)) job, the (m, 2) path from a to b inside the island, or None when
+    its shrunk boundary cannot join them. The walks are found one by one; their straightening and
+    the final check that each path stays in its island are shapely calls for all jobs at once."""
+    middles = _comb_middles(jobs)
+    valid = [k for k, m in enumerate(middles) if m is not None]
+    out: list[np.ndarray | None] = [None] * len(jobs)
+    if not valid:
+        return out
+    straight = _straighten_all([middles[k] for k in valid], [jobs[k][0].core for k in valid])
+    for k, middle in zip(valid, straight):
+        _, a, b = jobs[k]
+        path = np.vstack([a, middle, b])
+        keep = np.r_[True, np.any(np.abs(np.diff(path, axis=0)) > 1e-6, axis=1)]
+        out[k] = path[keep]
+    paths = [out[k] for k in valid]
+    lines = shapely.linestrings(np.vstack(paths), indices=np.repeat(np.arange(len(paths)), [len(p) for p in paths]))
+    polygons = np.array([jobs[k][0].polygon for k in valid], dtype=object)
+    for k, ok in zip(valid, shapely.covers(polygons, lines).tolist()):
+        if not ok:
+            out[k] = None
+    return out
+
+
+def _comb_middles(jobs: list[tuple[_Island, np.ndarray, np.ndarray]]) -> list[np.ndarray | None]:
+    """Per (island, a, b) job, the (m, 2) unstraightened comb path from a's point on the island's comb
+    piece to b's (both included; a -> a_in and b_in -> b stay as they are: a, b are often on the outer
+    bead), or None when a and b are nearest to different comb pieces. The jobs on one piece are
+    walked together."""
+    out: list[np.ndarray | None] = [None] * len(jobs)
+    groups: dict[tuple[int, int], list[int]] = {}  # (island, piece) -> jobs
+    for k, (island, a, b) in enumerate(jobs):
+        pieces = island.comb
+        if not pieces:
+            continue
         pa = 0
-    piece, rings = pieces[pa]
-    a_in = _onto(piece, a)
-    b_in = _onto(piece, b)
-    walk = _walk(piece, rings, a_in, b_in)
-    middle = np.vstack([a_in, walk, b_in])  # a -> a_in and b_in -> b stay as they are (a, b: often on the outer bead)
-    keep = np.r_[True, np.any(np.abs(np.diff(middle, axis=0)) > 1e-6, axis=1)]
-    path = np.vstack([a, _straighten(middle[keep], island.core), b])
-    keep = np.r_[True, np.any(np.abs(np.diff(path, axis=0)) > 1e-6, axis=1)]
-    path = path[keep]
-    if not island.polygon.covers(LineString(path)):
-        return None
-    return path
+        if len(pieces) > 1:
+            ends = shapely.points(np.array([a, b]))
+            dist = np.array([shapely.distance(piece.geometry, ends) for piece, _ in pieces])  # (pieces, 2)
+            pa, pb = int(np.argmin(dist[:, 0])), int(np.argmin(dist[:, 1]))
+            if pa != pb:
+                continue
+        groups.setdefault((id(island), pa), []).append(k)
+    for (_, pa), ks in groups.items():
+        piece, rings = jobs[ks[0]][0].comb[pa]
+        ends = _onto(piece, np.array([[jobs[k][1], jobs[k][2]] for k in ks]).reshape(-1, 2)).reshape(-1, 2, 2)
+        for k, (a_in, b_in), walk in zip(ks, ends, _walks(piece, rings, ends[:, 0], ends[:, 1])):
+            middle = np.vstack([a_in, walk, b_in])
+            keep = np.r_[True, np.any(np.abs(np.diff(middle, axis=0)) > 1e-6, axis=1)]
+            out[k] = middle[keep]
+    return out
 
 
-def _onto(piece: Polygon, p: np.ndarray) -> np.ndarray:
-    """p if the piece covers it, else the nearest point of the piece's boundary."""
-    point = shapely.points(p)
-    if piece.covers(point):
-        return p
-    ring_point = nearest_points(piece.boundary, point)[0]
-    return np.array(ring_point.coords[0])
+def _onto(piece: _Region, points: np.ndarray) -> np.ndarray:
+    """(n, 2) points: each of (n, 2) `points` if the piece covers it, else the nearest point of the
+    piece's boundary."""
+    out = points.copy()
+    outside = np.flatnonzero(~shapely.covers(piece.geometry, shapely.points(points)))
+    for k in outside.tolist():
+        out[k] = nearest_points(piece.boundary, shapely.points(points[k]))[0].coords[0]
+    return out
 
 
 @dataclass(frozen=True)
@@ -287,32 +339,42 @@ def _ring_walk(rings: _Rings, k: int, s0: float, s1: float) -> np.ndarray:
     return verts[pick][np.argsort(rel[pick], kind="stable")]
 
 
-def _walk(piece: Polygon, rings: _Rings, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(m, 2) points from a to b (both excluded) that replace each stretch of the segment outside the
-    piece by a walk along the ring it crosses (first to last crossing of that ring, the shorter way).
-    The segment meets every edge of the piece's rings in one vectorised step."""
-    d = b - a
-    dd = float(d @ d)
-    if dd < _EPS:
-        return np.zeros((0, 2))
-    step = 1e-3 / np.sqrt(dd)
-    probes = np.array([a + step * d, b - step * d])
-    starts_inside, ends_inside = shapely.contains_xy(piece, probes[:, 0], probes[:, 1]).tolist()
+def _walks(piece: _Region, rings: _Rings, a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
+    """Per row of (T, 2) `a` and `b` (points of the piece), the (m, 2) points from a to b (both
+    excluded) that replace each stretch of the segment outside the piece by a walk along the ring it
+    crosses (first to last crossing of that ring, the shorter way). All T segments meet every edge of
+    the piece's rings in one vectorised step."""
+    d = b - a  # (T, 2)
+    dd = np.einsum("ij,ij->i", d, d)
+    step = 1e-3 / np.sqrt(np.where(dd < _EPS, 1.0, dd))
+    probes = np.vstack([a + step[:, None] * d, b - step[:, None] * d])
+    probe_inside = shapely.contains_xy(piece.geometry, probes[:, 0], probes[:, 1])
+    starts_inside, ends_inside = probe_inside[:len(a)], probe_inside[len(a):]
     e = rings.end - rings.start  # (E, 2)
-    denom = d[0] * e[:, 1] - d[1] * e[:, 0]
-    w = rings.start - a
+    denom = d[:, 0, None] * e[None, :, 1] - d[:, 1, None] * e[None, :, 0]  # (T, E)
+    wx = rings.start[None, :, 0] - a[:, 0, None]
+    wy = rings.start[None, :, 1] - a[:, 1, None]
     ok = np.abs(denom) > 1e-12
     safe = np.where(ok, denom, 1.0)
-    t = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / safe  # along a -> b
-    u = (w[:, 0] * d[1] - w[:, 1] * d[0]) / safe  # along the edge
+    t = (wx * e[None, :, 1] - wy * e[None, :, 0]) / safe  # along a -> b
+    u = (wx * d[:, 1, None] - wy * d[:, 0, None]) / safe  # along the edge
     hit = ok & (t >= -1e-9) & (t <= 1 + 1e-9) & (u >= -1e-9) & (u <= 1 + 1e-9)
-    hit &= ~(((t < 1e-6) & starts_inside) | ((t > 1 - 1e-6) & ends_inside))
+    hit &= ~(((t < 1e-6) & starts_inside[:, None]) | ((t > 1 - 1e-6) & ends_inside[:, None]))
+    hit &= (dd >= _EPS)[:, None]
+    edge_length = np.hypot(e[:, 0], e[:, 1])
+    return [_walk_spans(rings, a[k], d[k], t[k], u[k], hit[k], edge_length) for k in range(len(a))]
+
+
+def _walk_spans(rings: _Rings, a: np.ndarray, d: np.ndarray, t: np.ndarray, u: np.ndarray, hit: np.ndarray,
+                edge_length: np.ndarray) -> np.ndarray:
+    """The walk of one segment a -> a + d (2,) from its crossings `hit` (E,) of the rings' edges at
+    parameters `t` (E,) along it and `u` (E,) along the edges (see _walks)."""
     idx = np.flatnonzero(hit)
     if len(idx) < 2:
         return np.zeros((0, 2))
     t_hit = t[idx]
     ring_hit = rings.ring[idx]
-    s_hit = rings.arc[idx] + np.clip(u[idx], 0.0, 1.0) * np.hypot(e[idx, 0], e[idx, 1])
+    s_hit = rings.arc[idx] + np.clip(u[idx], 0.0, 1.0) * edge_length[idx]
     spans = []
     for k in np.unique(ring_hit).tolist():
         mine = np.flatnonzero(ring_hit == k)
@@ -333,25 +395,40 @@ def _walk(piece: Polygon, rings: _Rings, a: np.ndarray, b: np.ndarray) -> np.nda
     return np.vstack(out) if out else np.zeros((0, 2))
 
 
-def _straighten(path: np.ndarray, core: BaseGeometry) -> np.ndarray:
-    """Drop points of a (m, 2) path while the shortcut stays inside `core` (string pulling: from each
-    kept point, the farthest later point reachable in one straight piece; neighbours always are)."""
-    if len(path) <= 2:
-        return path
-    kept = [0]
-    i = 0
-    n = len(path)
-    while i < n - 1:
-        later = np.arange(n - 1, i + 1, -1)
-        if len(later):
-            pieces = shapely.linestrings(np.stack([np.repeat(path[i][None, :], len(later), axis=0), path[later]], axis=1))
-            ok = np.flatnonzero(shapely.covers(core, pieces))
-            j = int(later[ok[0]]) if len(ok) else i + 1
-        else:
-            j = i + 1
-        kept.append(j)
-        i = j
-    return path[kept]
+def _straighten_all(paths: list[np.ndarray], cores: list[_Region]) -> list[np.ndarray]:
+    """Each (m, 2) path with points dropped while the shortcut stays inside its core (string pulling:
+    from each kept point, the farthest later point reachable in one straight piece; neighbours always
+    are). One shapely call per round tests every candidate shortcut of every path still going."""
+    sizes = [len(p) for p in paths]
+    flat = np.vstack(paths)
+    owner = np.repeat(np.array([c.geometry for c in cores], dtype=object), sizes)
+    inside = np.split(shapely.contains_xy(owner, flat[:, 0], flat[:, 1]), np.cumsum(sizes)[:-1])
+    kept = [[0] for _ in paths]
+    at = [0] * len(paths)
+    going = [k for k, n in enumerate(sizes) if n > 2]
+    while going:
+        asks = []  # (path, candidate indices, farthest first)
+        for k in going:
+            i = at[k]
+            if inside[k][i] and i + 2 < sizes[k]:
+                asks.append((k, np.arange(sizes[k] - 1, i + 1, -1)))
+            else:
+                at[k] = i + 1
+        if asks:
+            counts = [len(later) for _, later in asks]
+            starts = np.repeat(np.array([paths[k][at[k]] for k, _ in asks]), counts, axis=0)
+            ends = np.vstack([paths[k][later] for k, later in asks])
+            bounds = np.repeat(np.array([cores[k].boundary for k, _ in asks], dtype=object), counts)
+            clear = ~shapely.intersects(bounds, shapely.linestrings(np.stack([starts, ends], axis=1)))
+            lo = 0
+            for (k, later), c in zip(asks, counts):
+                ok = np.flatnonzero(clear[lo:lo + c])
+                at[k] = int(later[ok[0]]) if len(ok) else at[k] + 1
+                lo += c
+        for k in going:
+            kept[k].append(at[k])
+        going = [k for k in going if at[k] < sizes[k] - 1]
+    return [p if n <= 2 else p[kp] for p, n, kp in zip(paths, sizes, kept)]
 
 
 def combing_inset(perimeter_width: float) -> float:
