@@ -141,6 +141,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "retract_on_layer_change": ("bool", True, None),
         "combing": ("bool", True, None),
         "combing_max_distance": ("float", 0.0, ">=0"),
+        "combing_max_detour": ("float", 0.0, ">=0"),
         "z_hop_only_when_leaving": ("bool", True, None),
         "wipe": ("bool", False, None),
         "wipe_distance": ("float", 1.0, Range(0.0, 20.0, "mm")),

@@ -7,13 +7,16 @@ shorter way to the last crossing of the same ring, as PrusaSlicer's AvoidCrossin
 (CuraEngine's Comb walks its comb boundary likewise) — and the walk is then straightened as far as
 the straight pieces stay two thirds of `inset` inside the island (PrusaSlicer's simplify_travel),
 off the outer perimeter's bead. A travel that starts or ends outside every
-island, or joins two islands, leaves the part: it goes straight (the writer retracts and may hop).
+island, or joins two islands, leaves the part: it goes straight (the writer retracts and may hop); so
+does one whose combed path would be longer than the straight move by more than `max_detour`
+(PrusaSlicer's avoid_crossing_perimeters_max_detour).
 
 All coordinates here are the writer's machine XY (mm); `LayerTravel` takes the layer's islands in
 the part frame and the bed offset. Per layer, the islands of all travel ends and the straight moves
-that stay inside are found in one vectorised call each; a travel that needs combing costs a few
-shapely calls and one numpy pass over its island's shrunk rings (built once per island, and reused
-by later layers with the same island through a TravelCache).
+that stay inside are found in one vectorised call each; the travels that need combing are combed
+together: the walks on one comb piece in one numpy pass over its shrunk rings (built once per
+island, and reused by later layers with the same island through a TravelCache), each round of
+shortcut tests of all of them in one shapely call, the final check in another.
 """
 
 from __future__ import annotations
@@ -166,11 +169,16 @@ class LayerTravel:
         offset: (2,) the bed offset added to part coordinates to give machine XY.
         inset: how far inside its walls a combed travel runs, mm (PrusaSlicer: 1.5 × perimeter spacing).
         cache: a TravelCache shared by the layers of one print (None: this layer's own).
+        max_detour: a combed path longer than the straight move by more than this (mm) is not taken:
+            the travel goes straight and leaves the part (PrusaSlicer's
+            avoid_crossing_perimeters_max_detour); 0 = no cap.
     """
 
-    def __init__(self, islands: list[Polygon], offset: np.ndarray, inset: float, cache: TravelCache | None = None):
+    def __init__(self, islands: list[Polygon], offset: np.ndarray, inset: float, cache: TravelCache | None = None,
+                 max_detour: float = 0.0):
         off = np.asarray(offset, dtype=np.float64).reshape(2)
         self.inset = float(inset)
+        self.max_detour = float(max_detour)
         cache = cache if cache is not None else TravelCache(max(1, len(islands)))
         self.islands = [cache.island(g, off, self.inset) for g in islands]
         self.tree = shapely.STRtree([g.polygon for g in self.islands]) if self.islands else None
@@ -223,6 +231,11 @@ class LayerTravel:
             found = _straight(starts[k], ends[k], True) if path is None else Travel(path, False, polyline_length(path))
             island.plans[key] = found
             out[k] = found
+        if self.max_detour > 0:
+            for k, travel in enumerate(out):
+                straight = float(np.hypot(*(ends[k] - starts[k])))
+                if not travel.leaves_part and travel.length - straight > self.max_detour:
+                    out[k] = _straight(starts[k], ends[k], True)
         return out
 
 

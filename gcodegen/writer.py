@@ -1043,7 +1043,8 @@ def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile, cache: 
     """The travel planner of a layer: its islands (LayerPaths.boundaries; none: every travel is taken
     as leaving the part) when retraction.combing is on."""
     islands = islands_of(getattr(lay, "boundaries", None)) if profile.retraction.combing else []
-    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache)
+    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache,
+                       max_detour=profile.retraction.combing_max_detour)
 
 
 def needs_retraction(travel: Travel, retraction) -> bool:

@@ -63,6 +63,28 @@ def test_a_travel_across_a_hole_goes_round_it_inside_the_island():
     assert np.allclose(travel.points[0], a) and np.allclose(travel.points[-1], b)
 
 
+def test_a_combed_detour_longer_than_the_cap_goes_straight_and_retracts():
+    a, b = np.array([85.0, 100.0]), np.array([115.0, 100.0])  # 30 mm apart across the Ø10 hole
+    uncapped = LayerTravel([PLATE], np.array(OFFSET), combing_inset(0.45)).plan(a, b)
+    detour = uncapped.length - 30.0
+    assert 1.0 < detour < 15.0 and not uncapped.leaves_part  # round the hole, not round the plate
+    roomy = LayerTravel([PLATE], np.array(OFFSET), combing_inset(0.45), max_detour=detour + 0.5).plan(a, b)
+    assert np.array_equal(roomy.points, uncapped.points) and not roomy.leaves_part
+    capped = LayerTravel([PLATE], np.array(OFFSET), combing_inset(0.45), max_detour=detour - 0.5).plan(a, b)
+    assert capped.leaves_part and len(capped.points) == 2 and capped.length == pytest.approx(30.0)
+    r = profile("retraction.combing_max_detour=0.5").retraction
+    assert r.combing_max_detour == 0.5 and needs_retraction(capped, r) and not needs_retraction(uncapped, r)
+
+
+def test_with_a_short_detour_cap_the_written_travel_crosses_the_hole_and_retracts():
+    for cap, crosses, retractions in ((0, False, 1), (50, False, 1), (0.3, True, 2)):  # the detour: ~0.9 mm
+        prof = profile("retraction.retract_on_layer_change=false", f"retraction.combing_max_detour={cap}")
+        text = body_only(write_gcode(_two_sides_layer(PLATE), prof, OFFSET))
+        between = travel_moves(simulate(text)[0])[1:]  # the first travel goes to the first loop
+        assert any(seg.intersects(HOLE) for seg in segments_of(between)) is crosses
+        assert text.split(";LAYER_CHANGE\n", 1)[1].count(" E-") == retractions
+
+
 def test_a_travel_that_sees_its_end_goes_straight_and_one_to_another_island_leaves_the_part():
     other = box(30.0, -20.0, 50.0, 20.0)
     planner = LayerTravel([PLATE, other], np.array(OFFSET), combing_inset(0.45))
