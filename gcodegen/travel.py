@@ -252,8 +252,7 @@ def _comb_paths(jobs: list[tuple[_Island, np.ndarray, np.ndarray]]) -> list[np.n
     for k, middle in zip(valid, straight):
         _, a, b = jobs[k]
         path = np.vstack([a, middle, b])
-        keep = np.r_[True, np.any(np.abs(np.diff(path, axis=0)) > 1e-6, axis=1)]
-        out[k] = path[keep]
+        out[k] = _distinct(path)
     paths = [out[k] for k in valid]
     lines = shapely.linestrings(np.vstack(paths), indices=np.repeat(np.arange(len(paths)), [len(p) for p in paths]))
     polygons = np.array([jobs[k][0].polygon for k in valid], dtype=object)
@@ -286,10 +285,16 @@ def _comb_middles(jobs: list[tuple[_Island, np.ndarray, np.ndarray]]) -> list[np
         piece, rings = jobs[ks[0]][0].comb[pa]
         ends = _onto(piece, np.array([[jobs[k][1], jobs[k][2]] for k in ks]).reshape(-1, 2)).reshape(-1, 2, 2)
         for k, (a_in, b_in), walk in zip(ks, ends, _walks(piece, rings, ends[:, 0], ends[:, 1])):
-            middle = np.vstack([a_in, walk, b_in])
-            keep = np.r_[True, np.any(np.abs(np.diff(middle, axis=0)) > 1e-6, axis=1)]
-            out[k] = middle[keep]
+            out[k] = _distinct(np.vstack([a_in, walk, b_in]))
     return out
+
+
+def _distinct(path: np.ndarray) -> np.ndarray:
+    """The (m, 2) path without the points within 1 µm (in x and y) of the one before."""
+    keep = np.empty(len(path), dtype=bool)
+    keep[0] = True
+    np.any(np.abs(path[1:] - path[:-1]) > 1e-6, axis=1, out=keep[1:])
+    return path[keep]
 
 
 def _onto(piece: _Region, points: np.ndarray) -> np.ndarray:
