@@ -90,3 +90,15 @@ def pytest_runtest_makereport(item, call):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
         report.outcome = "failed"
         report.longrepr = f"skipped, but STL2GCODE_NO_SKIPS is set: {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    """The same for a whole module skipped while it is collected (a module-level importorskip):
+    with STL2GCODE_NO_SKIPS set it is a collection error, which fails the run."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.skipped and os.environ.get("STL2GCODE_NO_SKIPS"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"{collector.nodeid} skipped while collected, but STL2GCODE_NO_SKIPS is set: {reason}"
