@@ -222,7 +222,8 @@ def connect_zigzag(
     inside `region`, else along the ring both ends lie on when that way is at most
     `max_boundary_link` (default 3 · pitch), as PrusaSlicer links its infill along the perimeter.
     That segment is then run backwards. Deterministic (segments taken by lattice index, then by
-    position along the line).
+    position along the line). The straight links the walk is likely to test (`_likely_links`) are
+    tested in one vectorised call beforehand; any other is tested when met.
     """
     segments, lattice = scan.segments, scan.lattice
     if len(segments) == 0:
@@ -233,15 +234,16 @@ def connect_zigzag(
     direction = direction / max(np.linalg.norm(direction), 1e-300)
     pos = segments[:, 0] @ direction
     order = np.lexsort((pos, lattice))
-    by_line: dict[int, list[int]] = {}
-    for index in order:
-        by_line.setdefault(int(lattice[index]), []).append(int(index))
+    lines, first = np.unique(lattice[order], return_index=True)
+    by_line = dict(zip(lines.tolist(), np.split(order, first[1:])))  # line -> its segments along +direction
     with np.errstate(divide="ignore", invalid="ignore"):  # GEOS warns on zero-length sliver edges; the result is valid
         tolerant = region.buffer(1e-6, join_style="mitre")
     shapely.prepare(tolerant)
+    inside = _likely_links(segments, lattice, order, direction, tolerant, max_link)
     used = np.zeros(len(segments), dtype=bool)
+    nowhere = np.zeros(0, dtype=np.int64)
     result = []
-    for seed in order:
+    for seed in order.tolist():
         if used[seed]:
             continue
         used[seed] = True
@@ -250,8 +252,9 @@ def connect_zigzag(
         tail_end = (seed, 1)  # (segment, end) the polyline currently ends at
         forward = True  # the polyline currently runs along +direction
         while True:
-            candidates = [c for c in by_line.get(line + 1, []) if not used[c]]
-            if not candidates:
+            on_next = by_line.get(line + 1, nowhere)
+            candidates = on_next[~used[on_next]]
+            if not len(candidates):
                 break
             tail = points[-1]
             # entering the next line at the end on the same side, then running the other way
@@ -261,11 +264,15 @@ def connect_zigzag(
             best = int(np.argmin(gaps))
             if gaps[best] > max(max_link, max_boundary_link):
                 break
-            chosen = candidates[best]
+            chosen = int(candidates[best])
             link = None
-            if gaps[best] <= max_link and tolerant.covers(shapely.linestrings(np.stack([tail, entry[best]]))):
-                link = [entry[best]]
-            elif scan.ring[tail_end] == scan.ring[chosen, side]:
+            if gaps[best] <= max_link:
+                straight = inside.get((tail_end[0], chosen, side))
+                if straight is None:
+                    straight = tolerant.covers(shapely.linestrings(np.array([tail, entry[best]])))
+                if straight:
+                    link = [entry[best]]
+            if link is None and scan.ring[tail_end] == scan.ring[chosen, side]:
                 arc = _boundary_path(scan.rings, int(scan.ring[tail_end]), float(scan.arc[tail_end]),
                                      float(scan.arc[chosen, side]), tail, entry[best], max_boundary_link)
                 if arc is not None:
@@ -281,6 +288,40 @@ def connect_zigzag(
             line += 1
         result.append(np.array(points))
     return result
+
+
+def _likely_links(segments: np.ndarray, lattice: np.ndarray, order: np.ndarray, direction: np.ndarray,
+                  tolerant: BaseGeometry, max_link: float) -> dict[tuple[int, int, int], bool]:
+    """{(segment, next segment, side): whether the straight link between their `side` ends (0 start,
+    1 end) lies in `tolerant`} for every segment and side, to the one or two segments of the next
+    lattice line whose same-side ends are beside it along the line, where the link is at most
+    `max_link` long: the links `connect_zigzag` meets, in one vectorised covers call.
+
+    Args:
+        segments: (n, 2, 2) scan segments; lattice: (n,) their lines; order: (n,) segments sorted by
+        line, then along `direction` (2,), the unit line direction.
+    """
+    out: dict[tuple[int, int, int], bool] = {}
+    for side in (0, 1):
+        ends = segments[:, side]
+        along = ends @ direction
+        keys = lattice[order] + 1j * along[order]  # complex keys sort by line, then along it
+        ranked = np.argsort(keys, kind="stable")
+        keys, ranked = keys[ranked], order[ranked]
+        at = np.searchsorted(keys, (lattice + 1) + 1j * along)
+        for step in (-1, 0):
+            nb = at + step
+            ok = (nb >= 0) & (nb < len(keys))
+            source = np.flatnonzero(ok)
+            target = ranked[nb[ok]]
+            beside = lattice[target] == lattice[source] + 1
+            source, target = source[beside], target[beside]
+            short = np.hypot(*(ends[target] - ends[source]).T) <= max_link
+            source, target = source[short], target[short]
+            if len(source):
+                held = shapely.covers(tolerant, shapely.linestrings(np.stack([ends[source], ends[target]], axis=1)))
+                out.update(zip(zip(source.tolist(), target.tolist(), [side] * len(source)), held.tolist()))
+    return out
 
 
 @dataclass(frozen=True)

@@ -471,9 +471,26 @@ def _footprint_paths(shell_regions: list[list], widths: list[float], infill_area
     return covered
 
 
+def _unique_rows(points: np.ndarray) -> np.ndarray:
+    """The distinct rows of `points` (n, 2), sorted by x then y (np.unique(points, axis=0), without
+    its structured-array sort, several times slower)."""
+    if len(points) == 0:
+        return points.reshape(0, 2)
+    points = points[np.lexsort((points[:, 1], points[:, 0]))]
+    distinct = np.r_[True, (points[1:] != points[:-1]).any(axis=1)]
+    return points[distinct]
+
+
+def _row_keys(points: np.ndarray) -> np.ndarray:
+    """(n,) complex keys x + iy of points (n, 2): numpy orders complex numbers by real part, then
+    imaginary part, so rows sorted by x then y have sorted keys (for np.searchsorted)."""
+    return points[:, 0] + 1j * points[:, 1]
+
+
 def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The finite edges of the Voronoi diagram of `points` (n, 2), from their Delaunay triangulation
-    (GEOS): each edge shared by two triangles gives the segment between their circumcentres.
+    """The finite edges of the Voronoi diagram of `points` (n, 2), distinct and sorted by x then y
+    (`_unique_rows`), from their Delaunay triangulation (GEOS): each edge shared by two triangles
+    gives the segment between their circumcentres.
 
     Returns (edges (E, 2, 2) mm, radius (E, 2) the circumradius at each end, i.e. its distance to the
     nearest of `points`). Whole-array numpy; shapely's own voronoi_polygons(only_edges=True) is ten
@@ -495,8 +512,7 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         uy = (ab[:, 0] * ac2 - ac[:, 0] * ab2) / den
     centre = a + np.column_stack([ux, uy])
     r = np.hypot(ux, uy)
-    _, ids = np.unique(corners.reshape(-1, 2), axis=0, return_inverse=True)
-    ids = ids.reshape(-1, 3)
+    ids = _sample_ids(points, corners.reshape(-1, 2)).reshape(-1, 3)
     pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3T, 2)
     owner = np.tile(np.arange(len(ids)), 3)
     order = np.lexsort((pairs[:, 1], pairs[:, 0]))
@@ -508,6 +524,18 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([centre[t0], centre[t1]], axis=1), np.column_stack([r[t0], r[t1]])
 
 
+def _sample_ids(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Index in `points` (n, 2, distinct, sorted by x then y) of each of `corners` (m, 2), the
+    triangulation's copies of them: a binary search on the rows' keys. Ids in the sorted points order
+    the corners as np.unique's ids would, so the edges come out in the same order."""
+    keys = _row_keys(points)
+    wanted = _row_keys(corners)
+    ids = np.minimum(np.searchsorted(keys, wanted), len(keys) - 1)
+    if not (keys[ids] == wanted).all():  # a corner GEOS moved (never seen): number them by value instead
+        _, ids = np.unique(corners, axis=0, return_inverse=True)
+    return ids.reshape(-1)
+
+
 def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> list[_Bead]:
     """Variable-width beads along the medial axis of what the loops and the infill leave empty.
 
@@ -516,8 +544,9 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     diagram (`voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
     whose ends are at least gap_fill_min_width / 2 from the boundary (which cuts the spurs to
     the corners short), merged into polylines. A bead's width at each point is twice its distance to
-    the boundary (the gap's edges are the neighbouring beads' edges, which already overlap their own
-    neighbours), between gap_fill_min_width and GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
+    the boundary (the circumradius of its Voronoi vertex: the gap's edges are the neighbouring beads'
+    edges, which already overlap their own neighbours), between gap_fill_min_width and
+    GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
     there), the others gap fill. Deterministic (GEOS' Voronoi of the same points).
     """
     min_w = params.gap_fill_min_width
@@ -535,18 +564,14 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     if len(parts) == 0:
         return []
     boundary = shapely.segmentize(shapely.boundary(gaps), SKELETON_STEP)
-    samples = np.unique(shapely.get_coordinates(boundary), axis=0)
+    samples = _unique_rows(shapely.get_coordinates(boundary))
     ends, radius = voronoi_edges(samples)
     if len(ends) == 0:
         return []
-    edges = shapely.linestrings(ends)
-    shapely.prepare(gaps)
-    keep = (radius >= min_w / 2.0).all(axis=1) & shapely.contains_properly(gaps, edges)
-    edges = edges[keep]
-    if len(edges) == 0:
+    ends, radius = _inside_edges(gaps, ends, radius, min_w / 2.0)
+    if len(ends) == 0:
         return []
-    tree = shapely.STRtree(shapely.points(samples))
-    lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(edges)))
+    lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(shapely.linestrings(ends))))
     max_w = GAP_MAX_NOZZLES * params.nozzle_diameter
     outline_edge = shapely.boundary(outline)
     shapely.prepare(outline_edge)
@@ -554,8 +579,7 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
                                                   all_matches=False)[1]
     thin = shapely.dwithin(parts, outline_edge, 2.0 * GAP_ARC_TOLERANCE)[owners]
     coords, index = shapely.get_coordinates(lines, return_index=True)
-    _, d = tree.query_nearest(shapely.points(coords), return_distance=True, all_matches=False)
-    widths = np.clip(2.0 * d, min_w, max_w)
+    widths = np.clip(2.0 * _vertex_radius(ends, radius, coords), min_w, max_w)
     splits = np.flatnonzero(np.diff(index)) + 1
     out = []
     for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
@@ -563,6 +587,30 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
         if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
             out.append(_Bead(kind, pts, w))
     return out
+
+
+def _inside_edges(gaps: BaseGeometry, ends: np.ndarray, radius: np.ndarray, min_radius: float):
+    """(ends (K, 2, 2), radius (K, 2)) of the Voronoi edges lying in the interior of `gaps` with both
+    ends at least `min_radius` mm from the samples, in their order. Cheap tests first (radius, both
+    ends inside), the exact segment test (contains_properly) only on the edges that pass them."""
+    candidate = np.flatnonzero((radius >= min_radius).all(axis=1))
+    if len(candidate) == 0:
+        return ends[:0], radius[:0]
+    shapely.prepare(gaps)
+    tips = ends[candidate].reshape(-1, 2)
+    candidate = candidate[shapely.contains_xy(gaps, tips[:, 0], tips[:, 1]).reshape(-1, 2).all(axis=1)]
+    candidate = candidate[shapely.contains_properly(gaps, shapely.linestrings(ends[candidate]))]
+    return ends[candidate], radius[candidate]
+
+
+def _vertex_radius(ends: np.ndarray, radius: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(m,) radius of the Voronoi vertex at each of `points` (m, 2), which are copies of the edge
+    ends `ends` (K, 2, 2) with radii `radius` (K, 2): the distance from each to the nearest sample."""
+    tips, tip_radius = ends.reshape(-1, 2), radius.reshape(-1)
+    order = np.lexsort((tips[:, 1], tips[:, 0]))
+    keys = _row_keys(tips[order])
+    at = np.minimum(np.searchsorted(keys, _row_keys(points)), len(keys) - 1)
+    return tip_radius[order][at]
 
 
 class _WindowIntersection:
