@@ -249,17 +249,17 @@ def bead_spacing(width: float, height: float, overlap: float = 1.0) -> float:
 
 
 def _geom_paths(geom: BaseGeometry) -> list[np.ndarray]:
-    """Integer clipper paths of a (Multi)Polygon: exteriors CCW, holes CW."""
-    paths = []
-    for polygon in getattr(geom, "geoms", [geom]):
-        if polygon.is_empty or not isinstance(polygon, Polygon):
-            continue
-        polygon = shapely.orient_polygons(polygon)
-        for ring in [polygon.exterior, *polygon.interiors]:
-            coords = np.asarray(ring.coords)[:-1]
-            if len(coords) >= 3:
-                paths.append(np.round(coords * CLIPPER_SCALE).astype(np.int64))
-    return paths
+    """Integer clipper paths of a (Multi)Polygon: exteriors CCW, holes CW (each polygon's exterior,
+    then its holes; rings of fewer than 3 points dropped). All rings in one coordinate array."""
+    polygons = [p for p in getattr(geom, "geoms", [geom]) if isinstance(p, Polygon) and not p.is_empty]
+    if not polygons:
+        return []
+    rings = shapely.get_rings(shapely.orient_polygons(np.array(polygons, dtype=object)))
+    coords, ring = shapely.get_coordinates(rings, return_index=True)
+    starts = np.flatnonzero(np.r_[True, ring[1:] != ring[:-1]])
+    scaled = np.round(coords * CLIPPER_SCALE).astype(np.int64)
+    ends = np.r_[starts[1:], len(coords)] - 1  # each ring repeats its first point last
+    return [scaled[a:b] for a, b in zip(starts.tolist(), ends.tolist()) if b - a >= 3]
 
 
 def _offset_paths(paths, delta: float, join: int) -> list:
@@ -1207,8 +1207,11 @@ def _split_narrow(region: MultiPolygon, spacing: float, overlap: float = 0.0) ->
 
 def _drop_short_steps(line: np.ndarray, tol: float = MIN_STEP) -> np.ndarray:
     """An open polyline without steps shorter than `tol`; both end points are kept exactly."""
-    step = np.hypot(*np.diff(line, axis=0).T)
-    keep = np.r_[True, step > tol]
+    step = np.diff(line, axis=0)
+    longer = np.hypot(step[:, 0], step[:, 1]) > tol
+    if longer.all():
+        return line
+    keep = np.concatenate(([True], longer))
     out = line[keep]
     if not keep[-1]:
         if len(out) == 1:
