@@ -742,3 +742,32 @@ def test_gap_fill_is_deterministic_and_keeps_hole_walls():
         loops_b = [p.points for p in b.paths if p.kind in ("external_perimeter", "perimeter")]
         assert len(loops_a) == len(loops_b)
         assert all(np.array_equal(x, y) for x, y in zip(sorted(loops_a, key=len), sorted(loops_b, key=len)))
+
+
+def test_voronoi_vertex_radius_is_the_distance_to_the_nearest_sample():
+    # the gap fill's bead widths are twice these radii: each Voronoi vertex is as far from its
+    # nearest sample as its circumradius (brute force over every sample)
+    from gcodegen.regions import _unique_rows, voronoi_edges
+
+    rng = np.random.default_rng(7)
+    raw = np.round(rng.uniform(0.0, 5.0, (600, 2)), 2)  # rounded: duplicates, as on a densified ring
+    samples = _unique_rows(raw)
+    assert np.array_equal(samples, np.unique(raw, axis=0))
+    ends, radius = voronoi_edges(samples)
+    assert len(ends) > 1000
+    tips = ends.reshape(-1, 2)
+    nearest = np.sqrt(((tips[:, None, :] - samples[None, :, :]) ** 2).sum(axis=2)).min(axis=1)
+    np.testing.assert_allclose(radius.reshape(-1), nearest, rtol=0.0, atol=1e-9)
+
+
+def test_zigzag_links_stay_inside_a_comb():
+    # a comb (teeth 1 mm apart): the zig-zags may link along the back and inside a tooth, never across the slots
+    comb = box(0, 0, 20, 2).union(shapely.union_all([box(x, 2, x + 1, 10) for x in range(0, 20, 2)]))
+    lines = Rectilinear(angle=0.0, alternate=False).fill(comb, 0, 0.1, 0.45)
+    assert lines and max(len(line) for line in lines) > 4
+    tolerant = comb.buffer(1e-6)
+    assert all(tolerant.covers(LineString(line)) for line in lines)
+    # joining only adds links: every scan segment is still printed
+    segments = Rectilinear(angle=0.0, alternate=False, connect=False).fill(comb, 0, 0.1, 0.45)
+    printed = shapely.union_all([LineString(line) for line in lines]).buffer(1e-6)
+    assert len(lines) < len(segments) and all(printed.covers(LineString(s)) for s in segments)
