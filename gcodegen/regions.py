@@ -119,6 +119,11 @@ BRIDGE_ANCHOR = 1.0
 SKELETON_STEP = 0.05
 #: chord tolerance of the offsets that find the gaps, mm
 GAP_ARC_TOLERANCE = 0.005
+#: a gap-fill or thin-wall bead's skeleton (points every SKELETON_STEP) is simplified to this
+#: tolerance, mm, in (x, y, GAP_WIDTH_WEIGHT · width): PrusaSlicer's gcode_resolution, so a bead
+#: along a 30 mm ring is tens of moves, not six hundred, and its width stays within 0.025 mm
+GAP_PATH_TOLERANCE = 0.0125
+GAP_WIDTH_WEIGHT = 0.5
 #: gap fill and thin walls are at most this many nozzle diameters wide
 GAP_MAX_NOZZLES = 2.0
 #: infill polyline steps shorter than this are merged, mm
@@ -587,8 +592,31 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
         kind = "thin_wall" if is_thin else "gap_fill"
         if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
-            out.append(_Bead(kind, pts, w))
+            keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
+            out.append(_Bead(kind, pts[keep], w[keep]))
     return out
+
+
+def _simplified(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """(N,) bool: the points of the polyline `points` (N, D) that Douglas-Peucker keeps at `tolerance`
+    (the ends always; a closed polyline, first = last, by its distance from that point)."""
+    keep = np.zeros(len(points), dtype=bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(points) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        chord, rel = points[b] - points[a], points[a + 1:b] - points[a]
+        length2 = float(chord @ chord)
+        t = np.clip(rel @ chord / length2, 0.0, 1.0) if length2 > 0 else np.zeros(len(rel))
+        d2 = ((rel - t[:, None] * chord) ** 2).sum(axis=1)
+        k = int(np.argmax(d2))
+        if d2[k] > tolerance * tolerance:
+            m = a + 1 + k
+            keep[m] = True
+            stack += [(a, m), (m, b)]
+    return keep
 
 
 def _inside_edges(gaps: BaseGeometry, ends: np.ndarray, radius: np.ndarray, min_radius: float):

@@ -787,3 +787,20 @@ def test_zigzag_links_stay_inside_a_comb():
     segments = Rectilinear(angle=0.0, alternate=False, connect=False).fill(comb, 0, 0.1, 0.45)
     printed = shapely.union_all([LineString(line) for line in lines]).buffer(1e-6)
     assert len(lines) < len(segments) and all(printed.covers(LineString(s)) for s in segments)
+
+
+def test_gap_bead_skeleton_is_simplified_within_tolerance():
+    """A gap bead along a 5 mm-radius ring, sampled every 0.05 mm with a slowly changing width, is
+    written as a few dozen moves instead of hundreds, no dropped point farther than the tolerance
+    from the simplified path in (x, y, weighted width)."""
+    from gcodegen.regions import GAP_PATH_TOLERANCE, GAP_WIDTH_WEIGHT, _simplified
+
+    angle = np.linspace(0.0, np.pi, 315)
+    points = np.column_stack([5.0 * np.cos(angle), 5.0 * np.sin(angle), GAP_WIDTH_WEIGHT * (0.1 + 0.05 * np.sin(3 * angle))])
+    keep = _simplified(points, GAP_PATH_TOLERANCE)
+    assert keep[0] and keep[-1] and 10 < keep.sum() < 60
+    kept = points[keep]
+    for p in points[~keep]:  # distance to the nearest simplified segment
+        a, b = kept[:-1], kept[1:]
+        t = np.clip(((p - a) * (b - a)).sum(axis=1) / ((b - a) ** 2).sum(axis=1), 0.0, 1.0)
+        assert np.min(np.linalg.norm(a + t[:, None] * (b - a) - p, axis=1)) <= GAP_PATH_TOLERANCE + 1e-12
