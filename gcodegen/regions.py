@@ -119,9 +119,10 @@ BRIDGE_ANCHOR = 1.0
 SKELETON_STEP = 0.05
 #: chord tolerance of the offsets that find the gaps, mm
 GAP_ARC_TOLERANCE = 0.005
-#: a gap-fill or thin-wall bead's skeleton (points every SKELETON_STEP) is simplified to this
-#: tolerance, mm, in (x, y, GAP_WIDTH_WEIGHT · width): PrusaSlicer's gcode_resolution, so a bead
-#: along a 30 mm ring is tens of moves, not six hundred, and its width stays within 0.025 mm
+#: a gap-fill bead's skeleton (points every SKELETON_STEP) is simplified to this tolerance, mm, in
+#: (x, y, GAP_WIDTH_WEIGHT · width): PrusaSlicer's gcode_resolution, so a bead along a 30 mm ring is
+#: tens of moves, not six hundred, and its width stays within 0.025 mm. Thin walls are not: their
+#: sides are the part's surface (simplified, a hole's thin wall let a 0.06 mm thinner pin through)
 GAP_PATH_TOLERANCE = 0.0125
 GAP_WIDTH_WEIGHT = 0.5
 #: gap fill and thin walls are at most this many nozzle diameters wide
@@ -505,7 +506,13 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     empty = np.zeros((0, 2, 2)), np.zeros((0, 2))
     if len(points) < 3:
         return empty
-    triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
+    try:
+        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
+    except shapely.errors.GEOSException:
+        # GEOS' incremental triangulation can fail to locate a vertex among near-collinear samples of a
+        # sliver; snapped to a micron it succeeds (the corners then map back to the snapped points)
+        points = _unique_rows(np.round(points, 6))
+        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
     if len(triangles) < 2:
         return empty
     corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]  # rings repeat their first point
@@ -592,8 +599,10 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
         kind = "thin_wall" if is_thin else "gap_fill"
         if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
-            keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
-            out.append(_Bead(kind, pts[keep], w[keep]))
+            if kind == "gap_fill":
+                keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
+                pts, w = pts[keep], w[keep]
+            out.append(_Bead(kind, pts, w))
     return out
 
 
@@ -1147,11 +1156,12 @@ def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
 
 
 def _gap_item(bead: _Bead, height: float) -> _Item:
-    """The path of a gap-fill or thin-wall bead on a layer of `height` mm. Its skeleton widths are the gap's
-    width between the neighbouring beads' edges; each bead is printed h·(1 − π/4) wider, the overlap
+    """The path of a gap-fill or thin-wall bead on a layer of `height` mm. A gap fill's skeleton widths are
+    the gap's width between the neighbouring beads' edges; it is printed h·(1 − π/4) wider, the overlap
     neighbouring stadium beads always share (bead.spacing), so it fills the gap by volume (w·h per mm),
-    as PrusaSlicer's gap fill (`Flow::with_width(w + h·(1 − π/4))`), and never has a negative area."""
-    widths = bead.widths + height * ROUNDING
+    as PrusaSlicer's gap fill (`Flow::with_width(w + h·(1 − π/4))`), and never has a negative area. A thin
+    wall's sides are the part's own surface (a hole's wall too): it is printed exactly as wide as the wall."""
+    widths = bead.widths + height * ROUNDING if bead.kind == "gap_fill" else bead.widths
     return _Item(bead.kind, bead.points, False, float(widths.mean()), widths=widths)
 
 

@@ -754,10 +754,13 @@ def test_gap_fill_beads_fill_their_gap_by_volume():
 
     narrowest = RegionParams().gap_fill_min_width
     skeleton = np.array([narrowest, 0.2, 0.45, 0.8])
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
     for h in (0.05, 0.2, 0.3):
-        item = _gap_item(_Bead("gap_fill", np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]), skeleton), h)
+        item = _gap_item(_Bead("gap_fill", line, skeleton), h)
         np.testing.assert_allclose(cross_section_area(item.widths, h), skeleton * h, rtol=1e-12)
         assert (cross_section_area(item.widths, h) > 0).all()
+    # a thin wall reaches the part's surface on its sides (a hole's wall): exactly as wide as the wall
+    np.testing.assert_array_equal(_gap_item(_Bead("thin_wall", line, skeleton), 0.2).widths, skeleton)
 
 
 def test_voronoi_vertex_radius_is_the_distance_to_the_nearest_sample():
