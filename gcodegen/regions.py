@@ -250,7 +250,7 @@ class RegionParams:
 
 def bead_spacing(width: float, height: float, overlap: float = 1.0) -> float:
     """Centre distance of neighbouring stadium beads: w - overlap · h · (1 - π/4), mm."""
-    return max(width - overlap * height * (1.0 - math.pi / 4.0), 0.5 * width)
+    return max(width - overlap * height * ROUNDING, 0.5 * width)
 
 
 # ----------------------------------------------------------------------------- clipper helpers
