@@ -927,6 +927,11 @@ def map_prusaslicer_settings(ini: Mapping[str, str], where: str = "PrusaSlicer s
         put(R, "retract_on_layer_change", _ini_first(ini["retract_layer_change"]) == "1")
     if has("wipe"):
         put(R, "wipe", _ini_first(ini["wipe"]) == "1")
+    if has("avoid_crossing_perimeters"):
+        put(R, "combing", _ini_first(ini["avoid_crossing_perimeters"]) == "1")
+    # a cap in mm only: a percentage of each travel's straight length has no equivalent here (cap stays off)
+    if has("avoid_crossing_perimeters_max_detour") and not _ini_first(ini["avoid_crossing_perimeters_max_detour"]).endswith("%"):
+        put(R, "combing_max_detour", max(0.0, num("avoid_crossing_perimeters_max_detour")))
 
     # --- cooling ---------------------------------------------------------------------------
     if any(has(k) for k in ("min_fan_speed", "max_fan_speed", "fan_always_on", "cooling")):

@@ -320,6 +320,7 @@ def test_read_prusaslicer_ini_maps_onto_the_schema(tmp_path):
         "z_hop": 0.2,
         "min_travel": 1.0,
         "retract_on_layer_change": True,
+        "combing": False,  # avoid_crossing_perimeters = 0: travels go straight and retract, as in PrusaSlicer
     }
     # fan_always_on: min_fan_speed between long layers, max_fan_speed at the slow-down layer time
     assert m["cooling"] == {"fan_speed": 50.0, "min_fan_speed": 30.0, "disable_fan_first_layers": 3, "min_layer_time": 20.0,
@@ -337,6 +338,18 @@ def test_read_prusaslicer_ini_maps_onto_the_schema(tmp_path):
     assert (mat["temperature"], mat["first_layer_temperature"]) == (250.0, 240.0)
     assert (mat["bed_temperature"], mat["first_layer_bed_temperature"]) == (90.0, 85.0)
     assert mat["density"] == 1.27 and mat["cost"] == 30.0
+
+
+@pytest.mark.parametrize("detour, expected", [("5", 5.0), ("0", 0.0), ("50%", None)])
+def test_prusaslicer_avoid_crossing_perimeters_maps_onto_combing(tmp_path, detour, expected):
+    ini = tmp_path / "config.ini"
+    ini.write_text(f"avoid_crossing_perimeters = 1\navoid_crossing_perimeters_max_detour = {detour}\n")
+    r = read_prusaslicer_ini(ini)["retraction"]
+    assert r["combing"] is True
+    # a detour cap in mm is taken over; a percentage of the straight travel has no equivalent, the cap stays off
+    assert r.get("combing_max_detour") == expected
+    prof = load_profile("prusa_mk3s", "pla", prusaslicer_ini=ini)
+    assert prof.retraction.combing_max_detour == (expected or 0.0)
 
 
 def test_load_profile_with_prusaslicer_ini_then_overrides(tmp_path):

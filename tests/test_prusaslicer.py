@@ -254,6 +254,9 @@ def test_print_config_matches_the_profile_and_the_table(mk3s, box_project):
     assert (cfg["temperature"], cfg["first_layer_temperature"], cfg["bed_temperature"]) == ("210", "215", "60")
     assert cfg["gcode_flavor"] == "marlin2" and cfg["use_relative_e_distances"] == "1" and cfg["layer_gcode"] == "G92 E0"
     assert "\\n" in cfg["start_gcode"] and "{first_layer_temperature[0]}" in cfg["start_gcode"]
+    # travel: our combing is PrusaSlicer's avoid crossing perimeters, its detour cap in mm; wipe on retract
+    assert (cfg["avoid_crossing_perimeters"], cfg["avoid_crossing_perimeters_max_detour"]) == ("1", "0")
+    assert cfg["wipe"] == str(int(mk3s.retraction.wipe))
 
 
 def test_config_keys_are_prusaslicer_25_keys(tmp_path, box_project):
