@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcodegen.combine import SAME_SLICE_TOL, combine_layers, hole_zones, plan_groups
 from gcodegen.estimate import estimate_gcode
 from gcodegen.gcode.limits import limits_from_profile
 from gcodegen.parallel import resolve_jobs
@@ -170,6 +171,20 @@ def bed_placement(oriented: Mesh, profile: Profile) -> np.ndarray:
     return origin + bed / 2.0 - (lo[:2] + hi[:2]) / 2.0
 
 
+def combine_plan(outlines: list, table: LayerTable, profile: Profile):
+    """Where the paths outside the holes' zones may print once for k thin layers (gcodegen.combine), from
+    the slices, the table (its report's hole walls: none for a uniform table) and print.combine_every_layers."""
+    report = table.report
+    setting = int(profile.print.combine_every_layers)
+    if report is None or setting == 1:
+        zones = []
+    else:
+        zones = hole_zones(report.hole_points, report.hole_ranges,
+                           band=int(profile.print.perimeters) * float(profile.print.extrusion_width))
+    tol = float(report.cusp) if report is not None and np.isfinite(report.cusp) else SAME_SLICE_TOL
+    return plan_groups(outlines, table.tops, table.heights, zones, float(profile.printer.max_layer_height), setting, tol)
+
+
 def without_empty_top(layers: Iterable) -> Iterator:
     """The layers, less the empty ones (no paths) at the top of the print.
 
@@ -227,6 +242,7 @@ def make_gcode(
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
+        layers = combine_layers(layers, combine_plan(outlines, table, profile))
         body = render_body(without_empty_top(_advancing(layers, bar)), profile, offset_xy, comment_style, object_name=object_name)
         limits, flavor = limits_from_profile(profile)
         estimate = estimate_gcode(body.items, limits, flavor=flavor)

@@ -42,6 +42,9 @@ class Path:
             is (widths[j] + widths[j + 1]) / 2 wide (gap fill and thin walls); `width` is then their mean.
         overhang: for "overhang_perimeter", the fraction (0.5–1) of the bead that hangs over air;
             the writer slows it down by that degree.
+        height: None (the bead is the layer's height), or the bead's own height, mm, from the layer's top
+            down: a path printed once for k fine layers (gcodegen.combine) is k layers tall; the writer
+            extrudes for it and writes it as ``;HEIGHT:``.
     """
 
     kind: str
@@ -50,6 +53,7 @@ class Path:
     width: float
     widths: np.ndarray | None = None
     overhang: float = 0.0
+    height: float | None = None
 
 
 @dataclass(frozen=True, eq=False)

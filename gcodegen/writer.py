@@ -9,7 +9,9 @@ Two steps, so the build time can be estimated on the body before the header (whi
 `write_gcode(...)` does all of it in one call (and writes atomically when given a path).
 
 Extrusion: E per mm of path = stadium cross-section ((w − h)·h + π(h/2)²) × extrusion multiplier /
-filament cross-section, with w the path width and h the layer's own height; bridges (toolpath.ROUND_KINDS)
+filament cross-section, with w the path width and h the layer's own height (a path with its own
+`Path.height` H, a bead standing for H/h layers from gcodegen.combine: H/h × that, announced by ``;HEIGHT:``
+and the width of that stadium at H as ``;WIDTH:``); bridges (toolpath.ROUND_KINDS)
 are round beads of diameter w (π w²/4); a path with per-point widths (gap fill, thin walls) gets each
 segment's E from the mean of its two ends' widths. The fan runs at cooling.bridge_fan_speed while
 bridges print. Coordinates are machine
@@ -579,6 +581,7 @@ class _PreparedPath:
     closed: bool = False  # a loop (pts ends where it starts, unless a seam gap cut it short)
     widths: np.ndarray | None = None  # (k,) segment widths of a variable-width path
     overhang: float = 0.0
+    height: float | None = None  # the bead's own height (toolpath.Path.height), None: the layer's
 
 
 def _checked_points(path: Path) -> np.ndarray:
@@ -641,7 +644,8 @@ def _prepare_paths(paths: Sequence[Path], offset: np.ndarray) -> list[_PreparedP
                 w = every_w[begin:end]
                 widths = 0.5 * (w[:-1] + w[1:])
             out.append(_PreparedPath(path.kind, float(path.width), every[begin:end], seg, float(seg.sum()), 0.0,
-                                     bool(path.closed), widths, float(path.overhang)))
+                                     bool(path.closed), widths, float(path.overhang),
+                                     None if path.height is None else float(path.height)))
         begin = end
     return out
 
@@ -1182,7 +1186,8 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     if not row:
         em.move_z(z)
     last_type = last_width = None
-    epm: dict[tuple[float, str], float] = {}  # filament mm per path mm, by width and shape (one layer height)
+    last_height = h  # the ;HEIGHT: in force (the layer header's)
+    epm: dict[tuple[float, str, float], float] = {}  # filament mm per path mm, by width, shape and bead height
     in_object = False
     for pp, speed, (plan, retracting, hop) in zip(row, speeds, travels):
         if (pp.kind not in _NOT_THE_OBJECT) != in_object:
@@ -1203,19 +1208,31 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
             last_type = types[pp.kind]
         if fan_on:  # after the ;TYPE: line, as PrusaSlicer's bridge fan
             em.set_fan(cool.bridge_fan_speed if pp.kind in ROUND_KINDS else layer_fan)
+        # a bead k layers tall (gcodegen.combine) lays the material of the k beads it stands for: k× the E
+        # per mm, as wide as that stadium is at its height (its ;WIDTH:, after its ;HEIGHT:)
+        bead_h = h if pp.height is None else pp.height
+        scale = bead_h / h
+        if prusa and bead_h != last_height:
+            em.line(f";HEIGHT:{fmt_num(bead_h)}")
+            last_height = bead_h
         if pp.widths is not None:
-            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile), _feed(float(speed)), prusa, last_width)
+            shown_w = None if pp.height is None else width_from_area(cross_section_area(pp.widths, h) * scale, bead_h)
+            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile) * scale, _feed(float(speed)), prusa,
+                                           last_width, shown_w)
             continue
         shape = "round" if pp.kind in ROUND_KINDS else "stadium"
         # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
         # squashes to where it lands), so viewers and the twin see the material it lays
-        shown = pp.width if shape == "stadium" else float(width_from_area(cross_section_area(pp.width, h, "round"), h))
+        if shape == "stadium" and pp.height is None:
+            shown = pp.width
+        else:
+            shown = float(width_from_area(cross_section_area(pp.width, h, shape) * scale, bead_h))
         if prusa and shown != last_width:
             em.line(f";WIDTH:{fmt_num(shown)}")
             last_width = shown
-        if (pp.width, shape) not in epm:
-            epm[(pp.width, shape)] = e_per_mm(pp.width, h, profile, shape)
-        em.extrude(pp.pts, pp.seg, epm[(pp.width, shape)], _feed(float(speed)))
+        if (pp.width, shape, bead_h) not in epm:
+            epm[(pp.width, shape, bead_h)] = e_per_mm(pp.width, h, profile, shape) * scale
+        em.extrude(pp.pts, pp.seg, epm[(pp.width, shape, bead_h)], _feed(float(speed)))
     if in_object:
         for line in object_stop_lines(profile, em.object_name):
             em.line(line)
@@ -1223,17 +1240,19 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
 
 
 def _extrude_variable(em: _Emitter, pp: _PreparedPath, epm: np.ndarray, feed: int, prusa: bool,
-                      last_width: float | None) -> float | None:
+                      last_width: float | None, shown: np.ndarray | None = None) -> float | None:
     """A variable-width path: E per segment from `epm` (k,); in PrusaSlicer style one ;WIDTH: comment per
     run of segments of the same width to 0.01 mm (as PrusaSlicer writes its gap fill), so viewers and
-    the twin see each run's width. Returns the last ;WIDTH: written."""
+    the twin see each run's width (`shown` (k,): the widths to write, default the path's). Returns the
+    last ;WIDTH: written."""
     if not prusa:
         em.extrude(pp.pts, pp.seg, epm, feed)
         return last_width
-    rounded = np.round(pp.widths, 2)
+    shown = pp.widths if shown is None else shown
+    rounded = np.round(shown, 2)
     bounds = np.r_[0, np.flatnonzero(np.diff(rounded)) + 1, len(rounded)]
     for a, b in zip(bounds[:-1], bounds[1:]):
-        width = float(pp.widths[a:b].mean())
+        width = float(shown[a:b].mean())
         if width != last_width:
             em.line(f";WIDTH:{fmt_num(width, 3)}")
             last_width = width

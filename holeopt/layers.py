@@ -100,6 +100,9 @@ class LayerReport:
         hole_ranges: (H, 2) [z_min, z_max] per hole (NaN rows for holes with no valid facet).
         exceptions: messages for the rare unavoidable breaks of the rules (see `hole_aware_layers`).
         first_layer_height: the first layer height used, mm.
+        hole_points: per hole, (M, 2) XY of its wall's vertices (valid facets, oriented frame, mm): with
+            `hole_ranges`, where each hole's walls are (gcodegen.combine keeps the layers whole there).
+        cusp: the cusp height threshold δ the table was planned with, mm.
     """
 
     misaligned: tuple = ()
@@ -107,6 +110,8 @@ class LayerReport:
     hole_ranges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     exceptions: tuple[str, ...] = ()
     first_layer_height: float = float("nan")
+    hole_points: tuple = ()
+    cusp: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -499,10 +504,14 @@ def hole_aware_layers(
         if len(idx) and (idx.min() < 0 or idx.max() >= len(mesh.faces)):
             raise ValueError(f"hole {i}: facet indices outside 0..{len(mesh.faces) - 1}")
     ranges = np.full((len(hole_index), 2), np.nan)
+    points = []
     for i, idx in enumerate(hole_index):
         idx = idx[mesh.valid[idx]] if len(idx) else idx
         if len(idx):
             ranges[i] = zlo[idx].min(), zhi[idx].max()
+        xy = mesh.vertices[np.unique(mesh.faces[idx])][:, :2] if len(idx) else np.zeros((0, 2))
+        xy.setflags(write=False)
+        points.append(xy)
     all_hole = np.concatenate(hole_index) if hole_index else np.zeros(0, dtype=np.int64)
     fine = [hole_index[i] for i in fine_holes if 0 <= i < len(hole_index)]
     # the rule the march follows and the one a zone's merged tail is checked against (_merged_tail): on the
@@ -572,6 +581,8 @@ def hole_aware_layers(
         hole_ranges=ranges,
         exceptions=tuple(exceptions),
         first_layer_height=float(first),
+        hole_points=tuple(points),
+        cusp=cusp,
     )
     return LayerTable.from_tops(tops, report), report.misaligned
 

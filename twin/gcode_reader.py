@@ -32,8 +32,10 @@ class Toolpaths:
     e: (N,) filament length pushed during the move, mm (> 0).
     width: (N,) extrusion width from the last ``;WIDTH:`` comment, NaN where the file gave none.
     height: (N,) layer height from the ``;HEIGHT:`` comment of the layer-change block (``;LAYER_CHANGE``
-        ``;Z:`` ``;HEIGHT:``), NaN where the file gave none; ``;HEIGHT:`` elsewhere (PrusaSlicer's round
-        bridge beads) is a bead's height, not the layer's, and is ignored.
+        ``;Z:`` ``;HEIGHT:``), NaN where the file gave none; ``;HEIGHT:`` elsewhere is a bead's height, not
+        the layer's (PrusaSlicer's round bridge beads; beads printed once for several layers: ours from
+        gcodegen.combine, PrusaSlicer's infill_every_layers), kept in `bead_height`.
+    bead_height: (N,) the last ``;HEIGHT:`` after the layer-change block of the move's layer, NaN where none.
     type_id: (N,) int index into `types` (the last ``;TYPE:``; 0 = "" when none was given).
     layer_mark: (N,) int layer counter from ``;LAYER_CHANGE`` / ``;LAYER:`` comments (-1 before the first).
     filament_diameter: mm, from the file's config comments or the caller's default.
@@ -48,6 +50,7 @@ class Toolpaths:
     layer_mark: np.ndarray
     types: tuple[str, ...]
     filament_diameter: float
+    bead_height: np.ndarray | None = None
     source: str = ""
     lines: int = 0
     moves: int = 0
@@ -107,6 +110,7 @@ def parse_gcode(text: str, filament_diameter: float | None = None, source: str =
         layer_mark=a[:, 10].astype(np.int64),
         types=tuple(reader.type_names),
         filament_diameter=float(filament_diameter),
+        bead_height=a[:, 11].copy(),
         source=source,
         lines=len(lines),
         moves=reader.motion_lines,
@@ -128,18 +132,20 @@ class _TwinReader(GcodeReader):
         super().__init__()
         self.width = np.nan
         self.height = np.nan
+        self.bead_height = np.nan
         self.layer = -1
         self.in_layer_header = False
         self.type_names = [""]
         self.type_ids = {"": 0}
         self.type_id = 0
-        self.rows: list[tuple] = []  # (x0, y0, z0, x1, y1, z1, de, width, height, type, layer)
+        self.rows: list[tuple] = []  # (x0, y0, z0, x1, y1, z1, de, width, height, type, layer, bead height)
 
     def on_move(self, line_no, x, y, z, e):
         start = self.pos
         de = e - start[3]
         if de > 1e-9 and (abs(x - start[0]) > 1e-6 or abs(y - start[1]) > 1e-6):
-            self.rows.append((start[0], start[1], start[2], x, y, z, de, self.width, self.height, self.type_id, self.layer))
+            self.rows.append((start[0], start[1], start[2], x, y, z, de, self.width, self.height, self.type_id, self.layer,
+                              self.bead_height))
 
     def on_comment(self, line_no, text):
         line = ";" + text.rstrip()
@@ -151,12 +157,15 @@ class _TwinReader(GcodeReader):
         elif line.startswith(";WIDTH:"):
             self.width = _num(line[7:], self.width)
         elif line.startswith(";HEIGHT:"):
-            if self.in_layer_header:  # the layer's height; later ;HEIGHT: lines are bead heights (bridges)
+            if self.in_layer_header:  # the layer's height; later ;HEIGHT: lines are bead heights
                 self.height = _num(line[8:], self.height)
                 self.in_layer_header = False
+            else:
+                self.bead_height = _num(line[8:], self.bead_height)
         elif line.startswith(";LAYER_CHANGE") or (line.startswith(";LAYER:") and not line.startswith(";LAYER_C")):
             self.layer += 1
             self.in_layer_header = True
+            self.bead_height = np.nan
         elif not line.startswith(";Z:"):
             self.in_layer_header = False
 

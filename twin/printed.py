@@ -5,6 +5,12 @@ Model (what the twin assumes about a real print):
   height the file's ``;HEIGHT:`` (median over the layer) or, without it, the gap to the previous
   layer's top (the first layer: its z); never more than that gap, and the gap itself when ``;HEIGHT:``
   differs from it by the text's rounding only. The layer occupies the slab (top − height, top].
+- A bead taller than its layer (a ``;HEIGHT:`` after the layer-change block above the layer's height: a path
+  printed once for k thin layers, gcodegen.combine, or PrusaSlicer's infill_every_layers) fills the slabs of
+  its layer and of the layers below it within its height: from its layer's top down. Its rounded sides are
+  those of each slab (a thin stadium per slab), which such beads, all away from the holes' walls, never
+  meet. Bridge and overhang beads (types naming "bridge" or "overhang") hang in their own layer as before:
+  PrusaSlicer's ``;HEIGHT:`` there is the round bridge bead's, not a height to fill down.
 - A bead is the Minkowski sum of the path with a disc of diameter w (round caps and joins), w from
   ``;WIDTH:`` or, without it, from the extruded volume: the stadium cross-section of `gcodegen.bead`
   (the one bead model), E·filament_area / length = (w − h)·h + π(h/2)², solved for w.
@@ -117,6 +123,21 @@ def bead_widths(paths: Toolpaths, heights_per_move: np.ndarray) -> np.ndarray:
     return np.clip(width, 0.02, None)
 
 
+#: a bead is taller than its layer when its ``;HEIGHT:`` exceeds the layer's by more than this, mm
+_TALL_EPS = 1e-3
+
+
+def bead_heights(paths: Toolpaths, tops: np.ndarray, heights: np.ndarray, level: np.ndarray) -> np.ndarray:
+    """(N,) height of each move's bead, mm: its layer's, or its own ``;HEIGHT:`` where that is taller (not
+    for bridge and overhang types), at most down to the first layer's bottom."""
+    own = heights[level]
+    if paths.bead_height is None:
+        return own
+    not_hanging = np.array([not ("bridge" in t.lower() or "overhang" in t.lower()) for t in paths.types])
+    tall = (paths.bead_height > own + _TALL_EPS) & not_hanging[paths.type_id]
+    return np.where(tall, np.minimum(paths.bead_height, tops[level]), own)
+
+
 def reconstruct(paths: Toolpaths, windows: np.ndarray | None = None, quad_segs: int = 8) -> PrintedSolid:
     """The printed solid of `paths`.
 
@@ -124,21 +145,21 @@ def reconstruct(paths: Toolpaths, windows: np.ndarray | None = None, quad_segs: 
     box are swept (the rest of the part is left out of the regions — enough for measuring holes, and fast).
     """
     tops, heights, level = layer_levels(paths)
-    widths = bead_widths(paths, heights[level])
+    tall = bead_heights(paths, tops, heights, level)
+    widths = bead_widths(paths, tall)
     keep = np.isfinite(widths)  # a move on a zero-height level has no cross-section to sweep
     if windows is not None and len(windows):
         w = np.asarray(windows, dtype=np.float64).reshape(-1, 6)
         lo = np.minimum(paths.start, paths.end) - widths[:, None] / 2
         hi = np.maximum(paths.start, paths.end) + widths[:, None] / 2
-        lo[:, 2] = paths.end[:, 2] - heights[level]
+        lo[:, 2] = paths.end[:, 2] - tall
         hi[:, 2] = paths.end[:, 2]
         keep &= ((lo[:, None, :] <= w[None, :, 3:]) & (hi[:, None, :] >= w[None, :, :3])).all(axis=2).any(axis=1)
     regions = [shapely.Polygon() for _ in tops]
-    idx = np.flatnonzero(keep)
+    idx, lev = _swept_moves(np.flatnonzero(keep), level, tops, tall)
     if len(idx):
         start, end = paths.start[idx, :2], paths.end[idx, :2]
         wkey = np.round(widths[idx], 3)
-        lev = level[idx]
         brk = np.ones(len(idx), dtype=bool)
         brk[1:] = (np.hypot(*(start[1:] - end[:-1]).T) > 1e-6) | (wkey[1:] != wkey[:-1]) | (lev[1:] != lev[:-1]) | (idx[1:] != idx[:-1] + 1)
         chain = np.cumsum(brk) - 1
@@ -153,3 +174,23 @@ def reconstruct(paths: Toolpaths, windows: np.ndarray | None = None, quad_segs: 
         for li in np.unique(chain_level):
             regions[li] = shapely.union_all(beads[chain_level == li])
     return PrintedSolid(tops, heights, regions, widths, level)
+
+
+def _swept_moves(idx: np.ndarray, level: np.ndarray, tops: np.ndarray, tall: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(move indices, layer of each) to sweep: the moves `idx` in their own layers, then each bead taller than
+    its layer once more in every layer below whose slab lies within its height (ordered by layer, then move)."""
+    lev = level[idx]
+    over = idx[tall[idx] > (tops[lev] - np.r_[0.0, tops][lev]) + _TALL_EPS]
+    if not len(over):
+        return idx, lev
+    extra_idx, extra_lev = [], []
+    for li in np.unique(level[over]).tolist():
+        moves = over[level[over] == li]
+        reach = float(tall[moves].max())
+        for lower in range(li - 1, -1, -1):
+            if tops[lower] <= tops[li] - reach + _TALL_EPS:
+                break
+            within = moves[tops[lower] > tops[li] - tall[moves] + _TALL_EPS]
+            extra_idx.append(within)
+            extra_lev.append(np.full(len(within), lower))
+    return np.concatenate([idx, *extra_idx]), np.concatenate([lev, *extra_lev])

@@ -1,0 +1,251 @@
+"""Fine layers only where the holes need them: the rest of a run of thin layers printed every k layers.
+
+A near-vertical hole is printed at d_min over its whole depth (holeopt.layers.fine_hole_indices), and a
+layer is a whole-part layer: the outer walls far from the hole would print at 0.07 mm for nothing. Here,
+inside a run of equal thin layers, k consecutive layers (k·h ≤ printer.max_layer_height) form a *group*:
+
+- the paths that touch a hole's *zone* — the hull of the hole's wall (holeopt.layers.LayerReport.hole_points)
+  grown by the perimeters' band, `perimeters · extrusion_width` — print on every layer as planned: the hole's
+  own loops, and any bead near its wall (a thin wall between the hole and an edge);
+- every other path prints only on the group's top layer, k layers tall (`toolpath.Path.height`: the writer
+  extrudes k× per mm and writes ``;HEIGHT:``; the twin models the bead from the group's top down).
+
+This is PrusaSlicer's `infill_every_layers` / Cura's `infill_sparse_thickness`, for everything that is not a
+hole's wall. A group is combined only where it is safe: never on the first layer; the group's layers are
+equally thick and at least one hole's zone meets them; the k slices are the same outside the zones but for
+bands no wider than the cusp threshold δ (a vertical wall; a sloped wall where the cusp rule allows k·h, see
+`plan_groups`; a stepped one brings skins or overhangs, refused below); and outside the zones the k layers
+hold only `COMBINABLE` paths (no skins, bridges, overhangs, support, skirt). Groups are taken from the bottom of
+a run; where one is refused, the next starts one layer higher.
+
+`print.combine_every_layers` (profiles/README.md): 1 = off (the old G-code, byte for byte), 0 = as many
+layers as fit printer.max_layer_height (0.07 mm → 3 on the MK3S's 0.25), n ≥ 2 = at most n.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from gcodegen.toolpath import LayerPaths, Path
+
+#: kinds that may print once for a group (k layers tall) outside the holes' zones
+COMBINABLE = ("perimeter", "external_perimeter", "thin_wall", "gap_fill", "internal_infill")
+#: without a cusp threshold, a group's slices may differ outside the zones by bands at most this wide, mm
+#: (a vertical wall: 0; a wall 85° steep over three 0.07 mm layers: 0.018)
+SAME_SLICE_TOL = 0.01
+#: equal layer heights, mm
+_HEIGHT_EPS = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class CombinePlan:
+    """Where groups may start, before the paths are known.
+
+    starts: {first layer index: (k, zone)} — layers first .. first + k − 1 are equally thick, a hole's zone
+        (shapely geometry, oriented frame) meets them and their slices agree outside it. Starts may overlap;
+        `combine_layers` takes them from the bottom.
+    """
+
+    starts: dict
+
+    @property
+    def empty(self) -> bool:
+        return not self.starts
+
+
+def group_size(height: float, max_layer_height: float, setting: int) -> int:
+    """Layers of `height` (mm) printed as one outside the holes: `setting` 0 = as many as fit
+    `max_layer_height` (mm), 1 = none combined, n ≥ 2 = at most n (and as many as fit)."""
+    if setting == 1 or not height > 0:
+        return 1
+    fit = int(math.floor((max_layer_height + 1e-9) / height))
+    return max(1, fit if setting <= 0 else min(fit, int(setting)))
+
+
+def hole_zones(hole_points, hole_ranges, band: float) -> list[tuple[BaseGeometry, float, float]]:
+    """(zone, z_lo, z_hi) per hole with a wall: the convex hull of its wall's vertices' XY (M, 2), grown by
+    `band` mm, and its z-range, mm (holeopt.layers.LayerReport.hole_points / hole_ranges)."""
+    out = []
+    for xy, (lo, hi) in zip(hole_points, np.asarray(hole_ranges, dtype=np.float64).reshape(-1, 2)):
+        if len(xy) == 0 or not (np.isfinite(lo) and np.isfinite(hi)):
+            continue
+        hull = shapely.MultiPoint(np.asarray(xy, dtype=np.float64)).convex_hull
+        out.append((shapely.buffer(hull, band, quad_segs=8), float(lo), float(hi)))
+    return out
+
+
+def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: list, max_layer_height: float,
+                setting: int, slope_tol: float = SAME_SLICE_TOL) -> CombinePlan:
+    """The groups that may be combined (see `CombinePlan`), from the slices (L geometries), the layer table
+    (tops, heights: (L,), mm) and the holes' zones (`hole_zones`).
+
+    slope_tol: the widest band, mm, by which a group's slices may differ outside the zones. Given the cusp
+    threshold δ, a sloped wall outside the zones is combined where the cusp rule allows its k·h layer: a
+    wall whose slices move by b across the group has a cusp b·|n_xy| ≤ b on it, so b ≤ δ keeps it ≤ δ."""
+    tops = np.asarray(tops, dtype=np.float64)
+    heights = np.asarray(heights, dtype=np.float64)
+    starts = {}
+    if setting == 1 or not zones:
+        return CombinePlan(starts)
+    bottoms = tops - heights
+    for first in range(1, len(tops)):
+        k = group_size(float(heights[first]), max_layer_height, setting)
+        last = first + k - 1
+        if k < 2 or last >= len(tops) or np.abs(heights[first : last + 1] - heights[first]).max() > _HEIGHT_EPS:
+            continue
+        lo, hi, margin = float(bottoms[first]), float(tops[last]), float(heights[first])
+        near = [z for z, zlo, zhi in zones if zlo < hi + margin and zhi > lo - margin]
+        if not near:
+            continue
+        zone = shapely.union_all(near)
+        if _same_outside(outlines[first : last + 1], zone, slope_tol):
+            starts[first] = (k, zone)
+    return CombinePlan(starts)
+
+
+def _same_outside(slices: list, zone: BaseGeometry, tol: float) -> bool:
+    """Whether the slices agree outside `zone` but for bands narrower than `tol` mm."""
+    top = slices[-1]
+    for other in slices[:-1]:
+        diff = shapely.difference(shapely.symmetric_difference(other, top), zone)
+        if not diff.is_empty and not shapely.buffer(diff, -tol / 2.0).is_empty:
+            return False
+    return True
+
+
+def combine_layers(layers: Iterable[LayerPaths], plan: CombinePlan) -> Iterator[LayerPaths]:
+    """The layer stream with the plan's groups combined where their paths allow (see the module docstring);
+    every other layer passes as it is. Layers must come in index order."""
+    if plan.empty:
+        yield from layers
+        return
+    source = iter(layers)
+    held: deque[LayerPaths] = deque()
+
+    def fill(n: int) -> bool:
+        while len(held) < n:
+            nxt = next(source, None)
+            if nxt is None:
+                return False
+            held.append(nxt)
+        return True
+
+    while fill(1):
+        first = held[0].index
+        if first in plan.starts:
+            k, zone = plan.starts[first]
+            if fill(k) and all(held[j].index == first + j for j in range(k)):
+                group = combined_group([held[j] for j in range(k)], zone)
+                if group is not None:
+                    for _ in range(k):
+                        held.popleft()
+                    yield from group
+                    continue
+        yield held.popleft()
+
+
+def combined_group(group: list[LayerPaths], zone: BaseGeometry) -> list[LayerPaths] | None:
+    """The k layers of `group` with what lies outside `zone` printed once, on the top layer, k layers tall;
+    None when a layer holds outside the zone a path that must not be combined (not in COMBINABLE).
+
+    A COMBINABLE path that crosses the zone's edge is cut there (at SPLIT_STEP resolution): its pieces in
+    the zone print on every layer, the rest with the group's top layer."""
+    top = group[-1]
+    tall = float(top.z_top - group[0].z_top + group[0].height)
+    out = []
+    for lay in group:
+        kept = []
+        for path, where in zip(lay.paths, _where(lay.paths, zone)):
+            if where == _IN:
+                kept.append(path)
+            elif path.kind not in COMBINABLE:
+                return None
+            elif where == _OUT:
+                if lay is top:
+                    kept.append(replace(path, height=tall))
+            else:
+                for piece, near in split_at_zone(path, zone):
+                    if near:
+                        kept.append(piece)
+                    elif lay is top:
+                        kept.append(replace(piece, height=tall))
+        out.append(replace(lay, paths=kept))
+    return out
+
+
+#: a path crossing a zone's edge is cut at its segments' ends after cutting them this short, mm
+SPLIT_STEP = 0.2
+_OUT, _IN, _ACROSS = 0, 1, 2
+
+
+def _lines(paths: list[Path]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(P,) shapely LineStrings of the paths (loops closed; a one-point path: a point) and their (N, 2) points."""
+    pieces = [np.asarray(p.points, dtype=np.float64).reshape(-1, 2) for p in paths]
+    pieces = [np.vstack([q, q[:1]]) if p.closed and len(q) > 2 else q for p, q in zip(paths, pieces)]
+    sizes = np.array([len(q) for q in pieces])
+    lines = np.empty(len(paths), dtype=object)
+    long = np.flatnonzero(sizes >= 2)
+    if len(long):
+        coords = np.concatenate([pieces[i] for i in long])
+        lines[long] = shapely.linestrings(coords, indices=np.repeat(np.arange(len(long)), sizes[long]))
+    for i in np.flatnonzero(sizes < 2):
+        lines[i] = shapely.Point(pieces[i][0]) if sizes[i] else shapely.Point()
+    return lines, pieces
+
+
+def _where(paths: list[Path], zone: BaseGeometry) -> np.ndarray:
+    """(P,) _IN (the path lies in `zone`), _OUT (it does not meet it) or _ACROSS, per path."""
+    if not paths:
+        return np.zeros(0, dtype=np.int8)
+    lines, _ = _lines(paths)
+    shapely.prepare(zone)
+    meets = shapely.intersects(lines, zone)
+    inside = shapely.covered_by(lines, zone)
+    return np.where(inside, _IN, np.where(meets, _ACROSS, _OUT)).astype(np.int8)
+
+
+def split_at_zone(path: Path, zone: BaseGeometry) -> list[tuple[Path, bool]]:
+    """`path` cut into open pieces along its course, each (piece, meets the zone): its segments, cut at most
+    SPLIT_STEP long (widths interpolated), grouped in runs of the same answer. A loop's pieces start where a
+    run does. A path that is all one answer comes back whole."""
+    pts = np.asarray(path.points, dtype=np.float64).reshape(-1, 2)
+    widths = None if path.widths is None else np.asarray(path.widths, dtype=np.float64).reshape(-1)
+    if path.closed:
+        pts = np.vstack([pts, pts[:1]])
+        widths = None if widths is None else np.r_[widths, widths[:1]]
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    cuts = np.maximum(1, np.ceil(seg / SPLIT_STEP).astype(np.int64))
+    # the dense points: each segment's start and its cuts, then the last point
+    t = np.concatenate([np.arange(c) / c for c in cuts.tolist()] + [np.zeros(1)])
+    base = np.r_[np.repeat(np.arange(len(seg)), cuts), len(seg) - 1]
+    t[-1] = 1.0
+    dense = pts[base] + (pts[np.minimum(base + 1, len(pts) - 1)] - pts[base]) * t[:, None]
+    dense_w = None if widths is None else widths[base] + (widths[np.minimum(base + 1, len(pts) - 1)] - widths[base]) * t
+    original = t == 0.0  # the path's own points (the cuts between them are dropped again where no run ends)
+    original[-1] = True
+    near = shapely.intersects(shapely.linestrings(np.stack([dense[:-1], dense[1:]], axis=1)), zone)
+    if near.all() or not near.any():
+        return [(path, bool(near[0]))]
+    if path.closed:  # start at a run's first segment so that no run is cut by the seam
+        n = len(near)
+        order = (np.arange(n) + int(np.flatnonzero(near != np.roll(near, 1))[0])) % n
+        near = near[order]
+        dense = np.vstack([dense[:-1][order], dense[:-1][order[:1]]])
+        original = np.r_[original[:-1][order], True]
+        dense_w = None if dense_w is None else np.r_[dense_w[:-1][order], dense_w[:-1][order[:1]]]
+    bounds = np.r_[0, np.flatnonzero(np.diff(near.astype(np.int8))) + 1, len(near)]
+    out = []
+    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+        keep = a + np.flatnonzero(original[a : b + 1])
+        keep = np.unique(np.r_[a, keep, b])
+        piece_w = None if dense_w is None else dense_w[keep].copy()
+        width = path.width if piece_w is None else float(piece_w.mean())
+        out.append((replace(path, points=dense[keep].copy(), closed=False, widths=piece_w, width=width), bool(near[a])))
+    return out
