@@ -114,6 +114,8 @@ def _same_outside(slices: list, zone: BaseGeometry, tol: float) -> bool:
     """Whether the slices agree outside `zone` but for bands narrower than `tol` mm."""
     top = slices[-1]
     for other in slices[:-1]:
+        if shapely.equals_exact(other, top, 1e-9):  # vertical walls cut at two heights: the same points
+            continue
         diff = shapely.difference(shapely.symmetric_difference(other, top), zone)
         if not diff.is_empty and not shapely.buffer(diff, -tol / 2.0).is_empty:
             return False
@@ -221,16 +223,20 @@ def split_at_zone(path: Path, zone: BaseGeometry) -> list[tuple[Path, bool]]:
         pts = np.vstack([pts, pts[:1]])
         widths = None if widths is None else np.r_[widths, widths[:1]]
     seg = np.hypot(*np.diff(pts, axis=0).T)
-    cuts = np.maximum(1, np.ceil(seg / SPLIT_STEP).astype(np.int64))
+    # only the segments that meet the zone are cut short (the others are one run piece each)
+    meets = shapely.intersects(shapely.linestrings(np.stack([pts[:-1], pts[1:]], axis=1)), zone)
+    cuts = np.where(meets, np.maximum(1, np.ceil(seg / SPLIT_STEP)), 1).astype(np.int64)
     # the dense points: each segment's start and its cuts, then the last point
-    t = np.concatenate([np.arange(c) / c for c in cuts.tolist()] + [np.zeros(1)])
+    first_cut = np.cumsum(cuts) - cuts
+    t = np.r_[(np.arange(int(cuts.sum())) - np.repeat(first_cut, cuts)) / np.repeat(cuts, cuts), 1.0]
     base = np.r_[np.repeat(np.arange(len(seg)), cuts), len(seg) - 1]
-    t[-1] = 1.0
     dense = pts[base] + (pts[np.minimum(base + 1, len(pts) - 1)] - pts[base]) * t[:, None]
     dense_w = None if widths is None else widths[base] + (widths[np.minimum(base + 1, len(pts) - 1)] - widths[base]) * t
     original = t == 0.0  # the path's own points (the cuts between them are dropped again where no run ends)
     original[-1] = True
-    near = shapely.intersects(shapely.linestrings(np.stack([dense[:-1], dense[1:]], axis=1)), zone)
+    near = np.zeros(len(dense) - 1, dtype=bool)
+    check = np.repeat(meets, cuts)
+    near[check] = shapely.intersects(shapely.linestrings(np.stack([dense[:-1][check], dense[1:][check]], axis=1)), zone)
     if near.all() or not near.any():
         return [(path, bool(near[0]))]
     if path.closed:  # start at a run's first segment so that no run is cut by the seam

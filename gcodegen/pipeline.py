@@ -47,6 +47,7 @@ class GcodeResult:
     offset: tuple[float, float, float]
     per_type_s: dict
     support: SupportPlan | None = None
+    combined_layers: int = 0  # layers whose paths away from the holes stand for the thin layers below (gcodegen.combine)
 
     @property
     def support_volume_mm3(self) -> float:
@@ -65,6 +66,7 @@ class GcodeResult:
             "bed": list(self.bed),
             "offset": [round(v, 6) for v in self.offset],
             "time_per_type_s": {k: round(v, 3) for k, v in sorted(self.per_type_s.items())},
+            "combined_layers": self.combined_layers,
             "support": (self.support.summary() if self.support is not None
                         else {"mode": "none", "volume_mm3": 0.0, "interface_volume_mm3": 0.0,
                               "overhang_area_mm2": 0.0, "layers": 0}),
@@ -203,6 +205,14 @@ def without_empty_top(layers: Iterable) -> Iterator:
             held.append(layer)
 
 
+def _counting_tall(layers: Iterable, tall: list) -> Iterator:
+    """`layers`, appending to `tall` the index of each that prints a bead taller than itself."""
+    for layer in layers:
+        if any(p.height is not None for p in layer.paths):
+            tall.append(layer.index)
+        yield layer
+
+
 def _advancing(items: Iterable, bar: Progress) -> Iterator:
     """`items`, advancing `bar` by one after each."""
     for item in items:
@@ -242,7 +252,8 @@ def make_gcode(
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
-        layers = combine_layers(layers, combine_plan(outlines, table, profile))
+        tall = []
+        layers = _counting_tall(combine_layers(layers, combine_plan(outlines, table, profile)), tall)
         body = render_body(without_empty_top(_advancing(layers, bar)), profile, offset_xy, comment_style, object_name=object_name)
         limits, flavor = limits_from_profile(profile)
         estimate = estimate_gcode(body.items, limits, flavor=flavor)
@@ -265,4 +276,5 @@ def make_gcode(
         offset=(float(offset_xy[0]), float(offset_xy[1]), 0.0),
         per_type_s=dict(estimate.per_type),
         support=support if support.mode != "none" else None,
+        combined_layers=len(tall),
     )
