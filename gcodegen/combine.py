@@ -48,16 +48,26 @@ _HEIGHT_EPS = 1e-6
 class CombinePlan:
     """Where groups may start, before the paths are known.
 
-    starts: {first layer index: (k, zone)} — layers first .. first + k − 1 are equally thick, a hole's zone
-        (shapely geometry, oriented frame) meets them and their slices agree outside it. Starts may overlap;
-        `combine_layers` takes them from the bottom.
+    candidates: {first layer index: (k, zone)} — layers first .. first + k − 1 are equally thick and a hole's
+        zone (shapely geometry, oriented frame) meets them. Candidates overlap; `combine_layers` takes them
+        from the bottom, asking `start` (whether the slices agree outside the zone) only of those it reaches.
+    outlines: the L slices; slope_tol: see `plan_groups`.
     """
 
-    starts: dict
+    candidates: dict
+    outlines: list = ()
+    slope_tol: float = 0.0
 
     @property
     def empty(self) -> bool:
-        return not self.starts
+        return not self.candidates
+
+    def start(self, first: int) -> tuple[int, BaseGeometry] | None:
+        """(k, zone) of a group starting at layer `first` whose slices agree outside its zone, else None."""
+        if first not in self.candidates:
+            return None
+        k, zone = self.candidates[first]
+        return (k, zone) if _same_outside(self.outlines[first : first + k], zone, self.slope_tol) else None
 
 
 def group_size(height: float, max_layer_height: float, setting: int) -> int:
@@ -84,16 +94,17 @@ def hole_zones(hole_points, hole_ranges, band: float) -> list[tuple[BaseGeometry
 def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: list, max_layer_height: float,
                 setting: int, slope_tol: float = SAME_SLICE_TOL) -> CombinePlan:
     """The groups that may be combined (see `CombinePlan`), from the slices (L geometries), the layer table
-    (tops, heights: (L,), mm) and the holes' zones (`hole_zones`).
+    (tops, heights: (L,), mm) and the holes' zones (`hole_zones`); the slices are compared when
+    `combine_layers` reaches a candidate.
 
     slope_tol: the widest band, mm, by which a group's slices may differ outside the zones. Given the cusp
     threshold δ, a sloped wall outside the zones is combined where the cusp rule allows its k·h layer: a
     wall whose slices move by b across the group has a cusp b·|n_xy| ≤ b on it, so b ≤ δ keeps it ≤ δ."""
     tops = np.asarray(tops, dtype=np.float64)
     heights = np.asarray(heights, dtype=np.float64)
-    starts = {}
+    candidates = {}
     if setting == 1 or not zones:
-        return CombinePlan(starts)
+        return CombinePlan(candidates)
     bottoms = tops - heights
     for first in range(1, len(tops)):
         k = group_size(float(heights[first]), max_layer_height, setting)
@@ -104,10 +115,8 @@ def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: li
         near = [z for z, zlo, zhi in zones if zlo < hi + margin and zhi > lo - margin]
         if not near:
             continue
-        zone = shapely.union_all(near)
-        if _same_outside(outlines[first : last + 1], zone, slope_tol):
-            starts[first] = (k, zone)
-    return CombinePlan(starts)
+        candidates[first] = (k, shapely.union_all(near))
+    return CombinePlan(candidates, list(outlines), float(slope_tol))
 
 
 def _same_outside(slices: list, zone: BaseGeometry, tol: float) -> bool:
@@ -141,8 +150,9 @@ def combine_layers(layers: Iterable[LayerPaths], plan: CombinePlan) -> Iterator[
 
     while fill(1):
         first = held[0].index
-        if first in plan.starts:
-            k, zone = plan.starts[first]
+        start = plan.start(first) if first in plan.candidates else None
+        if start is not None:
+            k, zone = start
             if fill(k) and all(held[j].index == first + j for j in range(k)):
                 group = combined_group([held[j] for j in range(k)], zone)
                 if group is not None:
