@@ -52,7 +52,8 @@ def trestle(tmp_path_factory):
 def test_layer_z_sequence_equals_the_table(trestle):
     text, doc = trestle
     z_comments = [float(v) for v in re.findall(r"^;Z:([\d.]+)", text, re.M)]
-    heights = [float(v) for v in re.findall(r"^;HEIGHT:([\d.]+)", text, re.M)]
+    # the layer's own ;HEIGHT: follows its ;Z: (a later one is a bead's: gcodegen.combine's tall beads)
+    heights = [float(v) for v in re.findall(r"^;Z:[\d.]+\n;HEIGHT:([\d.]+)", text, re.M)]
     table = np.array(doc["layers"]["table"])
     assert len(z_comments) == len(table) == doc["gcode"]["layers"]
     assert np.allclose(z_comments, table[:, 0], atol=1e-3)
