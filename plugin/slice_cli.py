@@ -130,6 +130,9 @@ def run_slice(args) -> int:
     say(f"{args.stl}: {len(doc['holes'])} holes; orientation θx = {o['theta_x']:.2f}°, θy = {o['theta_y']:.2f}° "
         f"(WVE {o['wve']:.4f} mm³, was {o['wve_original']:.4f})")
     say(f"  layers: {g['layers']} {args.layers} (hole-adaptive {lay['adaptive_count']} vs {lay['uniform_count']} uniform at {lay['d_min']} mm)")
+    if g.get("combined_layers"):
+        say(f"  away from the holes' walls, {g['combined_layers']} layers print the thin layers below them too, "
+            "as one bead that tall (print.combine_every_layers)")
     say(f"  estimated time {hours}h {rest // 60}m {rest % 60}s, filament {g['filament_mm'] / 1000:.2f} m "
         f"({g['filament_cm3']:.2f} cm³, {g['filament_g']:.1f} g)")
     cands = o.get("candidates", [])

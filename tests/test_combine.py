@@ -236,3 +236,24 @@ def test_the_option_off_is_the_pipeline_without_the_stage(block, monkeypatch):
     monkeypatch.setattr(pipeline, "combine_layers", lambda layers, plan: layers)
     bare, _ = _slice(block, "print.combine_every_layers=1")
     assert off.text == bare.text
+
+
+def test_the_twin_fills_tall_beads_down_but_not_bridges():
+    """Three 0.07 mm layers; on the third a 0.21 mm perimeter bead and a bridge with PrusaSlicer's round-bead
+    ;HEIGHT:. The perimeter's bead is material in all three slabs, the bridge only in its own."""
+    from twin import parse_gcode, reconstruct
+
+    lines = ["M83", "G92 E0"]
+    for k, z in enumerate((0.27, 0.34, 0.41)):
+        lines += [";LAYER_CHANGE", f";Z:{z}", ";HEIGHT:0.07", f"G1 Z{z}", "G1 X0 Y0", ";TYPE:External perimeter",
+                  ";WIDTH:0.45", "G1 X10 Y0 E0.1"]
+        if k == 2:
+            lines += [";HEIGHT:0.21", ";WIDTH:0.48", "G1 X0 Y5", "G1 X10 Y5 E0.3",
+                      ";TYPE:Bridge infill", ";HEIGHT:0.4", ";WIDTH:0.4", "G1 X0 Y10", "G1 X10 Y10 E0.2"]
+    solid = reconstruct(parse_gcode("\n".join(lines) + "\n"))
+    import shapely
+
+    assert solid.count == 3
+    assert all(r.contains(shapely.Point(5.0, 0.0)) for r in solid.regions)
+    assert [r.contains(shapely.Point(5.0, 5.0)) for r in solid.regions] == [True, True, True]
+    assert [r.contains(shapely.Point(5.0, 10.0)) for r in solid.regions] == [False, False, True]
