@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcodegen.combine import SAME_SLICE_TOL, combine_layers, hole_zones, plan_groups
 from gcodegen.estimate import estimate_gcode
 from gcodegen.gcode.limits import limits_from_profile
 from gcodegen.parallel import resolve_jobs
@@ -46,6 +47,7 @@ class GcodeResult:
     offset: tuple[float, float, float]
     per_type_s: dict
     support: SupportPlan | None = None
+    combined_layers: int = 0  # layers whose paths away from the holes stand for the thin layers below (gcodegen.combine)
 
     @property
     def support_volume_mm3(self) -> float:
@@ -64,6 +66,7 @@ class GcodeResult:
             "bed": list(self.bed),
             "offset": [round(v, 6) for v in self.offset],
             "time_per_type_s": {k: round(v, 3) for k, v in sorted(self.per_type_s.items())},
+            "combined_layers": self.combined_layers,
             "support": (self.support.summary() if self.support is not None
                         else {"mode": "none", "volume_mm3": 0.0, "interface_volume_mm3": 0.0,
                               "overhang_area_mm2": 0.0, "layers": 0}),
@@ -170,6 +173,20 @@ def bed_placement(oriented: Mesh, profile: Profile) -> np.ndarray:
     return origin + bed / 2.0 - (lo[:2] + hi[:2]) / 2.0
 
 
+def combine_plan(outlines: list, table: LayerTable, profile: Profile):
+    """Where the paths outside the holes' zones may print once for k thin layers (gcodegen.combine), from
+    the slices, the table (its report's hole walls: none for a uniform table) and print.combine_every_layers."""
+    report = table.report
+    setting = int(profile.print.combine_every_layers)
+    if report is None or setting == 1:
+        zones = []
+    else:
+        zones = hole_zones(report.hole_points, report.hole_ranges,
+                           band=int(profile.print.perimeters) * float(profile.print.extrusion_width))
+    tol = float(report.cusp) if report is not None and np.isfinite(report.cusp) else SAME_SLICE_TOL
+    return plan_groups(outlines, table.tops, table.heights, zones, float(profile.printer.max_layer_height), setting, tol)
+
+
 def without_empty_top(layers: Iterable) -> Iterator:
     """The layers, less the empty ones (no paths) at the top of the print.
 
@@ -186,6 +203,14 @@ def without_empty_top(layers: Iterable) -> Iterator:
             yield layer
         else:
             held.append(layer)
+
+
+def _counting_tall(layers: Iterable, tall: list) -> Iterator:
+    """`layers`, appending to `tall` the index of each that prints a bead taller than itself."""
+    for layer in layers:
+        if any(p.height is not None for p in layer.paths):
+            tall.append(layer.index)
+        yield layer
 
 
 def _advancing(items: Iterable, bar: Progress) -> Iterator:
@@ -227,6 +252,8 @@ def make_gcode(
             layers = add_interface_paths(layers, support.interface, width,
                                          support_spacing(width, float(profile.print.support_interface_density)),
                                          angle=params.support_angle + 90.0)
+        tall = []
+        layers = _counting_tall(combine_layers(layers, combine_plan(outlines, table, profile)), tall)
         body = render_body(without_empty_top(_advancing(layers, bar)), profile, offset_xy, comment_style, object_name=object_name)
         limits, flavor = limits_from_profile(profile)
         estimate = estimate_gcode(body.items, limits, flavor=flavor)
@@ -249,4 +276,5 @@ def make_gcode(
         offset=(float(offset_xy[0]), float(offset_xy[1]), 0.0),
         per_type_s=dict(estimate.per_type),
         support=support if support.mode != "none" else None,
+        combined_layers=len(tall),
     )
