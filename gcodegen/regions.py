@@ -503,19 +503,30 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns (edges (E, 2, 2) mm, radius (E, 2) the circumradius at each end, i.e. its distance to the
     nearest of `points`). Whole-array numpy; shapely's own voronoi_polygons(only_edges=True) is ten
     times slower on the same points."""
-    empty = np.zeros((0, 2, 2)), np.zeros((0, 2))
+    circles = _circumcircles(points)
+    if circles is None:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    points, corners, centre, r, ok = circles
+    return _dual_edges(points, corners, centre, r, ok)
+
+
+def _circumcircles(points: np.ndarray):
+    """The Delaunay triangles of `points` (n, 2, distinct, sorted by x then y; GEOS) as (points (n', 2),
+    the samples they are made of (snapped to a micron if GEOS failed on the originals), corners (T, 3, 2),
+    centre (T, 2) mm, circumradius (T,) mm, ok (T,) bool: not degenerate), or None for fewer than two."""
     if len(points) < 3:
-        return empty
+        return None
     try:
-        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
+        triangles = shapely.delaunay_triangles(shapely.multipoints(points))
     except shapely.errors.GEOSException:
         # GEOS' incremental triangulation can fail to locate a vertex among near-collinear samples of a
         # sliver; snapped to a micron it succeeds (the corners then map back to the snapped points)
         points = _unique_rows(np.round(points, 6))
-        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
-    if len(triangles) < 2:
-        return empty
+        triangles = shapely.delaunay_triangles(shapely.multipoints(points))
+    # the collection's coordinates, triangle by triangle (no shapely object per triangle)
     corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]  # rings repeat their first point
+    if len(corners) < 2:
+        return None
     a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     ab, ac = b - a, c - a
     den = 2.0 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
@@ -526,22 +537,54 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         uy = (ab[:, 0] * ac2 - ac[:, 0] * ab2) / den
     centre = a + np.column_stack([ux, uy])
     r = np.hypot(ux, uy)
-    ids = _sample_ids(points, corners.reshape(-1, 2)).reshape(-1, 3)
-    pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3T, 2)
-    owner = np.tile(np.arange(len(ids)), 3)
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    pairs, owner = pairs[order], owner[order]
-    twin = np.flatnonzero((pairs[1:] == pairs[:-1]).all(axis=1))  # edge k and k + 1 are one edge of two triangles
+    return points, corners, centre, r, ok
+
+
+def _dual_edges(points: np.ndarray, corners: np.ndarray, centre: np.ndarray, r: np.ndarray,
+                alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(edges (E, 2, 2), radius (E, 2)) between the circumcentres of every two `alive` (T,) triangles
+    (corners (T, 3, 2), copies of `points`) sharing a side, ordered by the side's corner ids in `points`
+    (smaller, larger), the lower triangle of a pair first. Dropping triangles first keeps the
+    surviving edges in the order of the full diagram's (a stable sort on one integer key per side)."""
+    keep = np.flatnonzero(alive)
+    if len(keep) < 2:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    ids = _sample_ids(points, corners[keep].reshape(-1, 2)).reshape(-1, 3)
+    pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3K, 2)
+    owner = np.tile(keep, 3)
+    key = pairs[:, 0].astype(np.int64) * (int(ids.max()) + 1) + pairs[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, owner = key[order], owner[order]
+    twin = np.flatnonzero(key[1:] == key[:-1])  # side k and k + 1 are one side of two triangles
     t0, t1 = owner[twin], owner[twin + 1]
-    good = ok[t0] & ok[t1]
-    t0, t1 = t0[good], t1[good]
     return np.stack([centre[t0], centre[t1]], axis=1), np.column_stack([r[t0], r[t1]])
+
+
+def _inside_voronoi_edges(gaps: BaseGeometry, points: np.ndarray, min_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ends (K, 2, 2), radius (K, 2)): the edges of `voronoi_edges(points)` lying in the interior of
+    `gaps` with both ends at least `min_radius` mm from the samples, in their order. The cheap tests
+    (radius, circumcentre inside) drop triangles before their sides are paired (an edge needs both
+    ends to pass), the exact segment test (contains_properly) runs only on the edges left."""
+    circles = _circumcircles(points)
+    if circles is None:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    points, corners, centre, r, ok = circles
+    alive = ok & (r >= min_radius)
+    shapely.prepare(gaps)
+    candidate = np.flatnonzero(alive)
+    alive[candidate] = shapely.contains_xy(gaps, centre[candidate, 0], centre[candidate, 1])
+    ends, radius = _dual_edges(points, corners, centre, r, alive)
+    if len(ends) == 0:
+        return ends, radius
+    inside = shapely.contains_properly(gaps, shapely.linestrings(ends))
+    return ends[inside], radius[inside]
 
 
 def _sample_ids(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """Index in `points` (n, 2, distinct, sorted by x then y) of each of `corners` (m, 2), the
     triangulation's copies of them: a binary search on the rows' keys. Ids in the sorted points order
-    the corners as np.unique's ids would, so the edges come out in the same order."""
+    the corners as np.unique's ids would (either keeps the order by x then y), so the edges come out
+    in the same order."""
     keys = _row_keys(points)
     wanted = _row_keys(corners)
     ids = np.minimum(np.searchsorted(keys, wanted), len(keys) - 1)
@@ -579,10 +622,7 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
         return []
     boundary = shapely.segmentize(shapely.boundary(gaps), SKELETON_STEP)
     samples = _unique_rows(shapely.get_coordinates(boundary))
-    ends, radius = voronoi_edges(samples)
-    if len(ends) == 0:
-        return []
-    ends, radius = _inside_edges(gaps, ends, radius, min_w / 2.0)
+    ends, radius = _inside_voronoi_edges(gaps, samples, min_w / 2.0)
     if len(ends) == 0:
         return []
     lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(shapely.linestrings(ends))))
@@ -626,20 +666,6 @@ def _simplified(points: np.ndarray, tolerance: float) -> np.ndarray:
             keep[m] = True
             stack += [(a, m), (m, b)]
     return keep
-
-
-def _inside_edges(gaps: BaseGeometry, ends: np.ndarray, radius: np.ndarray, min_radius: float):
-    """(ends (K, 2, 2), radius (K, 2)) of the Voronoi edges lying in the interior of `gaps` with both
-    ends at least `min_radius` mm from the samples, in their order. Cheap tests first (radius, both
-    ends inside), the exact segment test (contains_properly) only on the edges that pass them."""
-    candidate = np.flatnonzero((radius >= min_radius).all(axis=1))
-    if len(candidate) == 0:
-        return ends[:0], radius[:0]
-    shapely.prepare(gaps)
-    tips = ends[candidate].reshape(-1, 2)
-    candidate = candidate[shapely.contains_xy(gaps, tips[:, 0], tips[:, 1]).reshape(-1, 2).all(axis=1)]
-    candidate = candidate[shapely.contains_properly(gaps, shapely.linestrings(ends[candidate]))]
-    return ends[candidate], radius[candidate]
 
 
 def _vertex_radius(ends: np.ndarray, radius: np.ndarray, points: np.ndarray) -> np.ndarray:
