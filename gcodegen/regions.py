@@ -634,15 +634,19 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     thin = shapely.dwithin(parts, outline_edge, 2.0 * GAP_ARC_TOLERANCE)[owners]
     coords, index = shapely.get_coordinates(lines, return_index=True)
     widths = np.clip(2.0 * _vertex_radius(ends, radius, coords), min_w, max_w)
-    splits = np.flatnonzero(np.diff(index)) + 1
+    starts = np.r_[0, np.flatnonzero(np.diff(index)) + 1, len(index)]  # line k is coords[starts[k]:starts[k + 1]]
+    line_kinds = np.where(thin, "thin_wall", "gap_fill")
+    step = np.hypot(*np.diff(coords, axis=0).T)
+    along = index[1:] == index[:-1]  # the steps within a line
+    length = np.bincount(index[1:][along], weights=step[along], minlength=len(lines))
+    wanted = np.isin(line_kinds, kinds) & (np.diff(starts) >= 2) & (length >= min_w)
     out = []
-    for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
-        kind = "thin_wall" if is_thin else "gap_fill"
-        if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
-            if kind == "gap_fill":
-                keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
-                pts, w = pts[keep], w[keep]
-            out.append(_Bead(kind, pts, w))
+    for k in np.flatnonzero(wanted).tolist():
+        pts, w, kind = coords[starts[k]:starts[k + 1]], widths[starts[k]:starts[k + 1]], str(line_kinds[k])
+        if kind == "gap_fill":
+            keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
+            pts, w = pts[keep], w[keep]
+        out.append(_Bead(kind, pts, w))
     return out
 
 
