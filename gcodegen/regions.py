@@ -404,14 +404,17 @@ def _layer_widths(params: RegionParams, index: int) -> tuple[float, float, float
     return params.external_perimeter_width, params.extrusion_width, params.solid_infill_width, params.extrusion_width
 
 
-def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams, beads: bool = True) -> _Shell:
-    """The perimeter loops, infill area and (when `beads`) gap fill and thin walls of one layer."""
+def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams, beads: bool = True,
+           outline_paths: list | None = None) -> _Shell:
+    """The perimeter loops, infill area and (when `beads`) gap fill and thin walls of one layer
+    (`outline_paths`: the outline's `_geom_paths`, when the caller has them already)."""
     widths = _layer_widths(params, index)
     ext_w, per_w, solid_w, _ = widths
     ext_sp = bead_spacing(ext_w, height, params.perimeter_overlap)
     per_sp = bead_spacing(per_w, height, params.perimeter_overlap)
     loops: list[list[np.ndarray]] = []
-    region = _geom_paths(outline)  # clipper paths of the current perimeter's centreline region
+    outline_paths = _geom_paths(outline) if outline_paths is None else outline_paths
+    region = outline_paths  # clipper paths of the current perimeter's centreline region
     regions, region_widths = [], []
     last_spacing = 0.0
     for depth in range(params.perimeters):
@@ -439,7 +442,7 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
     infill_area = _drop_small(infill_area, params.min_area)
     found = []
     if beads and (params.gap_fill or params.thin_walls):
-        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), params)
+        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), params, outline_paths)
     return _Shell(loops=loops, infill_area=infill_area, widths=widths, beads=found)
 
 
@@ -593,7 +596,7 @@ def _sample_ids(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return ids.reshape(-1)
 
 
-def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> list[_Bead]:
+def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams, outline_paths: list | None = None) -> list[_Bead]:
     """Variable-width beads along the medial axis of what the loops and the infill leave empty.
 
     The gaps are `outline` minus `covered` (clipper paths), opened by gap_fill_min_width / 2 (parts
@@ -610,7 +613,7 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     kinds = [k for k, on in (("gap_fill", params.gap_fill), ("thin_wall", params.thin_walls)) if on]
     if not kinds or outline.is_empty:
         return []
-    empty = _clip(_geom_paths(outline), covered, pyclipper.CT_DIFFERENCE)
+    empty = _clip(_geom_paths(outline) if outline_paths is None else outline_paths, covered, pyclipper.CT_DIFFERENCE)
     if not empty:
         return []
     opened = _cleaned(_rough_offset(_rough_offset(empty, -min_w / 2.0), min_w / 2.0))
@@ -692,9 +695,9 @@ class _WindowIntersection:
     asked for as shapely (`query`).
     """
 
-    def __init__(self, items: list[BaseGeometry]):
+    def __init__(self, items: list[BaseGeometry], paths: dict[int, list] | None = None):
         self.items = items
-        self.paths: dict[int, list] = {}  # item index -> its clipper paths
+        self.paths: dict[int, list] = {} if paths is None else paths  # item index -> its clipper paths (may be shared)
         self.lo, self.hi = 0, -1  # current window, inclusive
         self.front: list[list] = []  # front[-1] = ∩ items[lo..mid], clipper paths
         self.back: list | None = None  # ∩ items[mid+1..hi]
@@ -777,7 +780,8 @@ def _uncovered(area: MultiPolygon, area_paths: list, window, covers: _WindowInte
     return _tree(_clip(area_paths, covers.query_paths(*window), pyclipper.CT_DIFFERENCE))
 
 
-def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0):
+def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0,
+              outline_paths: dict[int, list] | None = None):
     """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse.
 
     `shells` are those of layers first, first + 1, ...; `outlines`, `tops` and `bottoms` cover all layers.
@@ -789,7 +793,8 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
     n = len(outlines)
     windows_up = _cover_windows(tops, bottoms, params.top_thickness, up=True)
     windows_down = _cover_windows(tops, bottoms, params.bottom_thickness, up=False)
-    above, below = _WindowIntersection(outlines), _WindowIntersection(outlines)
+    outline_paths = {} if outline_paths is None else outline_paths  # both windows convert each outline once
+    above, below = _WindowIntersection(outlines, outline_paths), _WindowIntersection(outlines, outline_paths)
     previous_sparse = MultiPolygon()
     for i, shell in enumerate(shells, start=first):
         area = shell.infill_area
@@ -1164,8 +1169,11 @@ def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
     """Perimeters, skin classification, infill and support lines of layers lo..hi-1."""
     params = plan.params
     start = max(lo - 1, 0)  # the layer below the chunk: its sparse area makes internal bridges
-    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params, beads=i >= lo) for i in range(start, hi)]
-    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=start)[lo - start:]
+    outline_paths = {i: _geom_paths(plan.outlines[i]) for i in range(start, hi)}  # each outline converted once
+    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params, beads=i >= lo, outline_paths=outline_paths[i])
+              for i in range(start, hi)]
+    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=start,
+                        outline_paths=outline_paths)[lo - start:]
     shells = shells[lo - start:]
     patterns = {
         "sparse": make_pattern(params.infill_pattern, params.infill_angle, connect=params.connect_infill),
