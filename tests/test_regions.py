@@ -779,6 +779,27 @@ def test_voronoi_vertex_radius_is_the_distance_to_the_nearest_sample():
     np.testing.assert_allclose(radius.reshape(-1), nearest, rtol=0.0, atol=1e-9)
 
 
+def test_gap_skeleton_is_the_voronoi_edges_inside_the_gap_in_their_order():
+    # gap fill drops the Voronoi triangles that fail the cheap tests before pairing their sides: the
+    # edges left must be exactly those of the whole diagram that lie in the gap with both ends at
+    # least the minimum radius from the samples, in the diagram's order (the beads follow that order)
+    from gcodegen.regions import SKELETON_STEP, _inside_voronoi_edges, _unique_rows, voronoi_edges
+
+    ring = Point(0, 0).buffer(5.0, quad_segs=64).difference(Point(0.3, 0).buffer(4.8, quad_segs=64))
+    slot = box(-7.0, -0.06, -5.2, 0.06)  # a 0.12 mm sliver, and a wider pocket beside it
+    gaps = MultiPolygon([ring, slot, box(6.0, -1.0, 7.0, 1.0)])
+    samples = _unique_rows(shapely.get_coordinates(shapely.segmentize(shapely.boundary(gaps), SKELETON_STEP)))
+    min_radius = 0.035
+    ends, radius = voronoi_edges(samples)
+    tips = ends.reshape(-1, 2)
+    keep = (radius >= min_radius).all(axis=1) & shapely.contains_xy(gaps, tips[:, 0], tips[:, 1]).reshape(-1, 2).all(axis=1)
+    keep[keep] = shapely.contains_properly(gaps, shapely.linestrings(ends[keep]))
+    got_ends, got_radius = _inside_voronoi_edges(gaps, samples, min_radius)
+    assert keep.sum() > 500
+    np.testing.assert_array_equal(got_ends, ends[keep])
+    np.testing.assert_array_equal(got_radius, radius[keep])
+
+
 def test_zigzag_links_stay_inside_a_comb():
     # a comb (teeth 1 mm apart): the zig-zags may link along the back and inside a tooth, never across the slots
     comb = box(0, 0, 20, 2).union(shapely.union_all([box(x, 2, x + 1, 10) for x in range(0, 20, 2)]))
