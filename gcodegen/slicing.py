@@ -350,29 +350,19 @@ def polytree_to_multipolygon(tree, scale: float = CLIPPER_SCALE, clean: float = 
     def ring(contour):
         if clean > 0:
             contour = pyclipper.CleanPolygon(contour, clean * scale)
-        return contour
+        return np.asarray(contour, dtype=np.float64).reshape(-1, 2) / scale
 
-    rings, owner = [], []  # (K, 2) integer rings, each polygon's shell then its holes; polygon of each
-    count = 0
-    queue = list(tree.Childs)
-    for node in queue:  # breadth first: clipper's output order (the queue grows as it is read)
+    polygons = []
+    stack = list(tree.Childs)
+    while stack:
+        node = stack.pop(0)
         shell = ring(node.Contour)
-        kept = len(shell) >= 3
-        if kept:
-            rings.append(shell)
-            owner.append(count)
+        holes = []
         for child in node.Childs:
             hole = ring(child.Contour)
-            if kept and len(hole) >= 3:
-                rings.append(hole)
-                owner.append(count)
-            queue.extend(child.Childs)
-        count += kept
-    if not rings:
-        return MultiPolygon()
-    # every polygon from one coordinate array in three whole-array shapely calls, not one Polygon each
-    arrays = [np.asarray(r, dtype=np.float64).reshape(-1, 2) for r in rings]
-    sizes = np.fromiter((len(r) for r in arrays), dtype=np.intp, count=len(arrays))
-    linear = shapely.linearrings(np.concatenate(arrays) / scale, indices=np.repeat(np.arange(len(arrays)), sizes))
-    polygons = shapely.polygons(linear, indices=np.asarray(owner, dtype=np.intp))
-    return MultiPolygon(list(shapely.orient_polygons(polygons)))
+            if len(hole) >= 3:
+                holes.append(hole)
+            stack.extend(child.Childs)
+        if len(shell) >= 3:
+            polygons.append(shapely.orient_polygons(Polygon(shell, holes)))
+    return MultiPolygon(polygons)
