@@ -601,13 +601,14 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams, outlin
 
     The gaps are `outline` minus `covered` (clipper paths), opened by gap_fill_min_width / 2 (parts
     narrower than the narrowest bead are left; the opening rounds their corners by as much). Their medial axis is approximated by the Voronoi
-    diagram (`voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
+    diagram (`voronoi_edges`, `_inside_voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
     whose ends are at least gap_fill_min_width / 2 from the boundary (which cuts the spurs to
     the corners short), merged into polylines. A bead's width at each point is twice its distance to
     the boundary (the circumradius of its Voronoi vertex: the gap's edges are the neighbouring beads'
     edges, which already overlap their own neighbours), between gap_fill_min_width and
     GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
-    there), the others gap fill. Deterministic (GEOS' Voronoi of the same points).
+    there), the others gap fill. Deterministic (GEOS' Voronoi of the same points). `outline_paths`: the
+    outline's `_geom_paths`, when the caller has them already.
     """
     min_w = params.gap_fill_min_width
     kinds = [k for k, on in (("gap_fill", params.gap_fill), ("thin_wall", params.thin_walls)) if on]
