@@ -404,14 +404,17 @@ def _layer_widths(params: RegionParams, index: int) -> tuple[float, float, float
     return params.external_perimeter_width, params.extrusion_width, params.solid_infill_width, params.extrusion_width
 
 
-def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams, beads: bool = True) -> _Shell:
-    """The perimeter loops, infill area and (when `beads`) gap fill and thin walls of one layer."""
+def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParams, beads: bool = True,
+           outline_paths: list | None = None) -> _Shell:
+    """The perimeter loops, infill area and (when `beads`) gap fill and thin walls of one layer
+    (`outline_paths`: the outline's `_geom_paths`, when the caller has them already)."""
     widths = _layer_widths(params, index)
     ext_w, per_w, solid_w, _ = widths
     ext_sp = bead_spacing(ext_w, height, params.perimeter_overlap)
     per_sp = bead_spacing(per_w, height, params.perimeter_overlap)
     loops: list[list[np.ndarray]] = []
-    region = _geom_paths(outline)  # clipper paths of the current perimeter's centreline region
+    outline_paths = _geom_paths(outline) if outline_paths is None else outline_paths
+    region = outline_paths  # clipper paths of the current perimeter's centreline region
     regions, region_widths = [], []
     last_spacing = 0.0
     for depth in range(params.perimeters):
@@ -439,7 +442,7 @@ def _shell(outline: MultiPolygon, index: int, height: float, params: RegionParam
     infill_area = _drop_small(infill_area, params.min_area)
     found = []
     if beads and (params.gap_fill or params.thin_walls):
-        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), params)
+        found = gap_beads(outline, _footprint_paths(regions, region_widths, infill_area, solid_w), params, outline_paths)
     return _Shell(loops=loops, infill_area=infill_area, widths=widths, beads=found)
 
 
@@ -503,19 +506,30 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns (edges (E, 2, 2) mm, radius (E, 2) the circumradius at each end, i.e. its distance to the
     nearest of `points`). Whole-array numpy; shapely's own voronoi_polygons(only_edges=True) is ten
     times slower on the same points."""
-    empty = np.zeros((0, 2, 2)), np.zeros((0, 2))
+    circles = _circumcircles(points)
+    if circles is None:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    points, corners, centre, r, ok = circles
+    return _dual_edges(points, corners, centre, r, ok)
+
+
+def _circumcircles(points: np.ndarray):
+    """The Delaunay triangles of `points` (n, 2, distinct, sorted by x then y; GEOS) as (points (n', 2),
+    the samples they are made of (snapped to a micron if GEOS failed on the originals), corners (T, 3, 2),
+    centre (T, 2) mm, circumradius (T,) mm, ok (T,) bool: not degenerate), or None for fewer than two."""
     if len(points) < 3:
-        return empty
+        return None
     try:
-        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
+        triangles = shapely.delaunay_triangles(shapely.multipoints(points))
     except shapely.errors.GEOSException:
         # GEOS' incremental triangulation can fail to locate a vertex among near-collinear samples of a
         # sliver; snapped to a micron it succeeds (the corners then map back to the snapped points)
         points = _unique_rows(np.round(points, 6))
-        triangles = shapely.get_parts(shapely.delaunay_triangles(shapely.multipoints(points)))
-    if len(triangles) < 2:
-        return empty
+        triangles = shapely.delaunay_triangles(shapely.multipoints(points))
+    # the collection's coordinates, triangle by triangle (no shapely object per triangle)
     corners = shapely.get_coordinates(triangles).reshape(-1, 4, 2)[:, :3]  # rings repeat their first point
+    if len(corners) < 2:
+        return None
     a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     ab, ac = b - a, c - a
     den = 2.0 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
@@ -526,22 +540,54 @@ def voronoi_edges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         uy = (ab[:, 0] * ac2 - ac[:, 0] * ab2) / den
     centre = a + np.column_stack([ux, uy])
     r = np.hypot(ux, uy)
-    ids = _sample_ids(points, corners.reshape(-1, 2)).reshape(-1, 3)
-    pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3T, 2)
-    owner = np.tile(np.arange(len(ids)), 3)
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    pairs, owner = pairs[order], owner[order]
-    twin = np.flatnonzero((pairs[1:] == pairs[:-1]).all(axis=1))  # edge k and k + 1 are one edge of two triangles
+    return points, corners, centre, r, ok
+
+
+def _dual_edges(points: np.ndarray, corners: np.ndarray, centre: np.ndarray, r: np.ndarray,
+                alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(edges (E, 2, 2), radius (E, 2)) between the circumcentres of every two `alive` (T,) triangles
+    (corners (T, 3, 2), copies of `points`) sharing a side, ordered by the side's corner ids in `points`
+    (smaller, larger), the lower triangle of a pair first. Dropping triangles first keeps the
+    surviving edges in the order of the full diagram's (a stable sort on one integer key per side)."""
+    keep = np.flatnonzero(alive)
+    if len(keep) < 2:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    ids = _sample_ids(points, corners[keep].reshape(-1, 2)).reshape(-1, 3)
+    pairs = np.sort(np.concatenate([ids[:, [0, 1]], ids[:, [1, 2]], ids[:, [2, 0]]]), axis=1)  # (3K, 2)
+    owner = np.tile(keep, 3)
+    key = pairs[:, 0].astype(np.int64) * (int(ids.max()) + 1) + pairs[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, owner = key[order], owner[order]
+    twin = np.flatnonzero(key[1:] == key[:-1])  # side k and k + 1 are one side of two triangles
     t0, t1 = owner[twin], owner[twin + 1]
-    good = ok[t0] & ok[t1]
-    t0, t1 = t0[good], t1[good]
     return np.stack([centre[t0], centre[t1]], axis=1), np.column_stack([r[t0], r[t1]])
+
+
+def _inside_voronoi_edges(gaps: BaseGeometry, points: np.ndarray, min_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(ends (K, 2, 2), radius (K, 2)): the edges of `voronoi_edges(points)` lying in the interior of
+    `gaps` with both ends at least `min_radius` mm from the samples, in their order. The cheap tests
+    (radius, circumcentre inside) drop triangles before their sides are paired (an edge needs both
+    ends to pass), the exact segment test (contains_properly) runs only on the edges left."""
+    circles = _circumcircles(points)
+    if circles is None:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2))
+    points, corners, centre, r, ok = circles
+    alive = ok & (r >= min_radius)
+    shapely.prepare(gaps)
+    candidate = np.flatnonzero(alive)
+    alive[candidate] = shapely.contains_xy(gaps, centre[candidate, 0], centre[candidate, 1])
+    ends, radius = _dual_edges(points, corners, centre, r, alive)
+    if len(ends) == 0:
+        return ends, radius
+    inside = shapely.contains_properly(gaps, shapely.linestrings(ends))
+    return ends[inside], radius[inside]
 
 
 def _sample_ids(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     """Index in `points` (n, 2, distinct, sorted by x then y) of each of `corners` (m, 2), the
     triangulation's copies of them: a binary search on the rows' keys. Ids in the sorted points order
-    the corners as np.unique's ids would, so the edges come out in the same order."""
+    the corners as np.unique's ids would (either keeps the order by x then y), so the edges come out
+    in the same order."""
     keys = _row_keys(points)
     wanted = _row_keys(corners)
     ids = np.minimum(np.searchsorted(keys, wanted), len(keys) - 1)
@@ -550,24 +596,25 @@ def _sample_ids(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
     return ids.reshape(-1)
 
 
-def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> list[_Bead]:
+def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams, outline_paths: list | None = None) -> list[_Bead]:
     """Variable-width beads along the medial axis of what the loops and the infill leave empty.
 
     The gaps are `outline` minus `covered` (clipper paths), opened by gap_fill_min_width / 2 (parts
     narrower than the narrowest bead are left; the opening rounds their corners by as much). Their medial axis is approximated by the Voronoi
-    diagram (`voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
+    diagram (`voronoi_edges`, `_inside_voronoi_edges`) of the boundary densified to SKELETON_STEP: the Voronoi edges lying inside the gap,
     whose ends are at least gap_fill_min_width / 2 from the boundary (which cuts the spurs to
     the corners short), merged into polylines. A bead's width at each point is twice its distance to
     the boundary (the circumradius of its Voronoi vertex: the gap's edges are the neighbouring beads'
     edges, which already overlap their own neighbours), between gap_fill_min_width and
     GAP_MAX_NOZZLES nozzle diameters. Gaps touching the outline are thin walls (no loop fitted
-    there), the others gap fill. Deterministic (GEOS' Voronoi of the same points).
+    there), the others gap fill. Deterministic (GEOS' Voronoi of the same points). `outline_paths`: the
+    outline's `_geom_paths`, when the caller has them already.
     """
     min_w = params.gap_fill_min_width
     kinds = [k for k, on in (("gap_fill", params.gap_fill), ("thin_wall", params.thin_walls)) if on]
     if not kinds or outline.is_empty:
         return []
-    empty = _clip(_geom_paths(outline), covered, pyclipper.CT_DIFFERENCE)
+    empty = _clip(_geom_paths(outline) if outline_paths is None else outline_paths, covered, pyclipper.CT_DIFFERENCE)
     if not empty:
         return []
     opened = _cleaned(_rough_offset(_rough_offset(empty, -min_w / 2.0), min_w / 2.0))
@@ -579,10 +626,7 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
         return []
     boundary = shapely.segmentize(shapely.boundary(gaps), SKELETON_STEP)
     samples = _unique_rows(shapely.get_coordinates(boundary))
-    ends, radius = voronoi_edges(samples)
-    if len(ends) == 0:
-        return []
-    ends, radius = _inside_edges(gaps, ends, radius, min_w / 2.0)
+    ends, radius = _inside_voronoi_edges(gaps, samples, min_w / 2.0)
     if len(ends) == 0:
         return []
     lines = shapely.get_parts(shapely.line_merge(shapely.multilinestrings(shapely.linestrings(ends))))
@@ -594,15 +638,19 @@ def gap_beads(outline: MultiPolygon, covered: list, params: RegionParams) -> lis
     thin = shapely.dwithin(parts, outline_edge, 2.0 * GAP_ARC_TOLERANCE)[owners]
     coords, index = shapely.get_coordinates(lines, return_index=True)
     widths = np.clip(2.0 * _vertex_radius(ends, radius, coords), min_w, max_w)
-    splits = np.flatnonzero(np.diff(index)) + 1
+    starts = np.r_[0, np.flatnonzero(np.diff(index)) + 1, len(index)]  # line k is coords[starts[k]:starts[k + 1]]
+    line_kinds = np.where(thin, "thin_wall", "gap_fill")
+    step = np.hypot(*np.diff(coords, axis=0).T)
+    along = index[1:] == index[:-1]  # the steps within a line
+    length = np.bincount(index[1:][along], weights=step[along], minlength=len(lines))
+    wanted = np.isin(line_kinds, kinds) & (np.diff(starts) >= 2) & (length >= min_w)
     out = []
-    for pts, w, is_thin in zip(np.split(coords, splits), np.split(widths, splits), thin):
-        kind = "thin_wall" if is_thin else "gap_fill"
-        if kind in kinds and len(pts) >= 2 and float(np.hypot(*np.diff(pts, axis=0).T).sum()) >= min_w:
-            if kind == "gap_fill":
-                keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
-                pts, w = pts[keep], w[keep]
-            out.append(_Bead(kind, pts, w))
+    for k in np.flatnonzero(wanted).tolist():
+        pts, w, kind = coords[starts[k]:starts[k + 1]], widths[starts[k]:starts[k + 1]], str(line_kinds[k])
+        if kind == "gap_fill":
+            keep = _simplified(np.column_stack([pts, GAP_WIDTH_WEIGHT * w]), GAP_PATH_TOLERANCE)
+            pts, w = pts[keep], w[keep]
+        out.append(_Bead(kind, pts, w))
     return out
 
 
@@ -628,20 +676,6 @@ def _simplified(points: np.ndarray, tolerance: float) -> np.ndarray:
     return keep
 
 
-def _inside_edges(gaps: BaseGeometry, ends: np.ndarray, radius: np.ndarray, min_radius: float):
-    """(ends (K, 2, 2), radius (K, 2)) of the Voronoi edges lying in the interior of `gaps` with both
-    ends at least `min_radius` mm from the samples, in their order. Cheap tests first (radius, both
-    ends inside), the exact segment test (contains_properly) only on the edges that pass them."""
-    candidate = np.flatnonzero((radius >= min_radius).all(axis=1))
-    if len(candidate) == 0:
-        return ends[:0], radius[:0]
-    shapely.prepare(gaps)
-    tips = ends[candidate].reshape(-1, 2)
-    candidate = candidate[shapely.contains_xy(gaps, tips[:, 0], tips[:, 1]).reshape(-1, 2).all(axis=1)]
-    candidate = candidate[shapely.contains_properly(gaps, shapely.linestrings(ends[candidate]))]
-    return ends[candidate], radius[candidate]
-
-
 def _vertex_radius(ends: np.ndarray, radius: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(m,) radius of the Voronoi vertex at each of `points` (m, 2), which are copies of the edge
     ends `ends` (K, 2, 2) with radii `radius` (K, 2): the distance from each to the nearest sample."""
@@ -662,9 +696,9 @@ class _WindowIntersection:
     asked for as shapely (`query`).
     """
 
-    def __init__(self, items: list[BaseGeometry]):
+    def __init__(self, items: list[BaseGeometry], paths: dict[int, list] | None = None):
         self.items = items
-        self.paths: dict[int, list] = {}  # item index -> its clipper paths
+        self.paths: dict[int, list] = {} if paths is None else paths  # item index -> its clipper paths (may be shared)
         self.lo, self.hi = 0, -1  # current window, inclusive
         self.front: list[list] = []  # front[-1] = ∩ items[lo..mid], clipper paths
         self.back: list | None = None  # ∩ items[mid+1..hi]
@@ -747,7 +781,8 @@ def _uncovered(area: MultiPolygon, area_paths: list, window, covers: _WindowInte
     return _tree(_clip(area_paths, covers.query_paths(*window), pyclipper.CT_DIFFERENCE))
 
 
-def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0):
+def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int = 0,
+              outline_paths: dict[int, list] | None = None):
     """Per layer {kind: MultiPolygon} of the infill area: skins by thickness, the rest sparse.
 
     `shells` are those of layers first, first + 1, ...; `outlines`, `tops` and `bottoms` cover all layers.
@@ -759,7 +794,8 @@ def _classify(outlines, shells, tops, bottoms, params: RegionParams, first: int 
     n = len(outlines)
     windows_up = _cover_windows(tops, bottoms, params.top_thickness, up=True)
     windows_down = _cover_windows(tops, bottoms, params.bottom_thickness, up=False)
-    above, below = _WindowIntersection(outlines), _WindowIntersection(outlines)
+    outline_paths = {} if outline_paths is None else outline_paths  # both windows convert each outline once
+    above, below = _WindowIntersection(outlines, outline_paths), _WindowIntersection(outlines, outline_paths)
     previous_sparse = MultiPolygon()
     for i, shell in enumerate(shells, start=first):
         area = shell.infill_area
@@ -1134,8 +1170,11 @@ def _plan_chunk(plan: _PlanInput, lo: int, hi: int) -> list[_LayerWork]:
     """Perimeters, skin classification, infill and support lines of layers lo..hi-1."""
     params = plan.params
     start = max(lo - 1, 0)  # the layer below the chunk: its sparse area makes internal bridges
-    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params, beads=i >= lo) for i in range(start, hi)]
-    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=start)[lo - start:]
+    outline_paths = {i: _geom_paths(plan.outlines[i]) for i in range(start, hi)}  # each outline converted once
+    shells = [_shell(plan.outlines[i], i, float(plan.heights[i]), params, beads=i >= lo, outline_paths=outline_paths[i])
+              for i in range(start, hi)]
+    classes = _classify(plan.outlines, shells, plan.tops, plan.bottoms, params, first=start,
+                        outline_paths=outline_paths)[lo - start:]
     shells = shells[lo - start:]
     patterns = {
         "sparse": make_pattern(params.infill_pattern, params.infill_angle, connect=params.connect_infill),
