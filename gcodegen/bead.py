@@ -94,6 +94,10 @@ def e_per_mm(width, height: float, profile, shape: str = "stadium"):
     """Filament length per mm of path for a bead of `width` (mm, or an (n,) array of widths: variable-width
     gap fill and thin walls) on a layer of `height` (× the profile's extrusion multiplier)."""
     area = cross_section_area(width, height, shape)
-    if np.any(np.asarray(width) <= 0) or height <= 0 or np.any(np.asarray(area) <= 0):
+    if isinstance(width, np.ndarray):  # (one reduction each: the writer calls this once per gap-fill path)
+        bad = width.size == 0 or width.min() <= 0 or area.min() <= 0
+    else:
+        bad = np.any(np.asarray(width) <= 0) or np.any(np.asarray(area) <= 0)
+    if bad or height <= 0:
         raise ValueError(f"extrusion width {np.min(width)}..{np.max(width)} and layer height {height} give no cross-section")
     return area * float(profile.print.extrusion_multiplier) / filament_area(profile)

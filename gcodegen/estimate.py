@@ -188,7 +188,8 @@ def _block_records(block: MoveBlock, pos: list[float], off: list[float], rel_e: 
     X, Y, Z, E are machine coordinates (word + G92 offset `off`; relative E summed line by line
     from `pos`, the (4,) machine position before the block); a line that moves nothing (all four
     equal to the previous ones) is dropped. `state` = (F mm/s, limit id, type id, ;LAYER_CHANGE
-    count, ;LAYER: count, stop, wiping, flush): stop and flush go to the first record only.
+    count, ;LAYER: count, stop, wiping, flush): stop and flush go to the first record only. Each
+    record's line is that of its move in the block's text (`MoveBlock.move_lines`).
     Absolute XYZ (G90) in mm (G21) only.
     """
     k = len(block.targets)
@@ -210,7 +211,7 @@ def _block_records(block: MoveBlock, pos: list[float], off: list[float], rel_e: 
     if m[0].tolist() == pos or dup.any():
         rows = np.flatnonzero(~np.concatenate(([m[0].tolist() == pos], dup)))
         rec = rec[rows]
-    rec[:, M_LINE] = rows + line_no
+    rec[:, M_LINE] = (rows if block.move_lines is None else block.move_lines[rows]) + line_no
     if len(rec):
         rec[0, M_STOP] = stop
         rec[0, M_FLUSH] = flush

@@ -699,6 +699,8 @@ class _Emitter:
         self.e = 0.0  # E axis value (absolute mode)
         self.retracted = 0.0
         self.f: int | None = None
+        self._z_key: float | None = None  # the Z that _z_printed is the printed form of
+        self._z_printed = 0.0
         self.x: float | None = None
         self.y: float | None = None
         self.z: float | None = None
@@ -723,21 +725,11 @@ class _Emitter:
         self._close_text()
         return GcodeItems(self.items)
 
-    def _add_block(self, xye: np.ndarray, feed: int, sets_feed: bool) -> None:
-        """Record the lines written since `_close_text` as a MoveBlock of the (k, 3) X, Y, E they print.
-
-        The values are the printed ones (rounded to 3 and 5 decimals, they read back as the same
-        floats); Z is the current Z as its ``G1 Z`` line printed it. Unknown Z: they stay text.
-        """
-        if self.z is None:
-            return
-        targets = np.empty((len(xye), 4))
-        targets[:, :2] = xye[:, :2]
-        targets[:, 2] = float(fmt_fixed(self.z, 3))
-        targets[:, 3] = xye[:, 2]
-        text = "".join(self.chunks[self.text_from :])
-        self.items.append(MoveBlock(targets, float(feed), sets_feed, len(xye), text))
-        self.text_from = len(self.chunks)
+    def _printed_z(self) -> float:
+        """The current Z as its ``G1 Z`` line printed it (3 decimals), the Z of the moves that follow."""
+        if self._z_key != self.z:
+            self._z_key, self._z_printed = self.z, float(fmt_fixed(self.z, 3))
+        return self._z_printed
 
     def _e_word(self, de: float) -> str:
         if self.relative:
@@ -815,29 +807,64 @@ class _Emitter:
         self.x, self.y = x, y
         self.last_path = None
 
-    def extrude(self, pts: np.ndarray, seg: np.ndarray, epm: float, feed: int) -> None:
-        """Extrusion moves along pts[1:], E from the segment lengths × epm, at feedrate `feed`."""
+    def extrude(self, pts: np.ndarray, seg: np.ndarray, epm: float | np.ndarray, feed: int,
+                runs: np.ndarray | None = None, notes: Sequence[tuple[int, str]] = ()) -> None:
+        """Extrusion moves along pts[1:] ((k + 1, 2) rounded machine XY) at feedrate `feed`, E from the
+        segment lengths `seg` (k,) × `epm` (filament mm per mm: one number or (k,)); one MoveBlock.
+
+        runs: (r + 1,) ascending segment indices from 0 to k cutting a variable-width path into its runs
+            of one ;WIDTH: (None: one run). The filament total and an absolute E axis advance run by
+            run (each run's own sum), so the numbers do not depend on how runs share a block.
+        notes: (segment index > 0, comment line) pairs, ascending: each line is written just before
+            that segment's move (a ;WIDTH: change inside the path).
+        """
+        k = len(seg)
         de = seg * epm
-        self.filament += float(de.sum())
-        if self.relative:
-            evals = _round_arr(de, 5)
-        else:
-            evals = _round_arr(self.e + np.cumsum(de), 5)
-            self.e = float(self.e + de.sum())
-        body = np.column_stack([pts[1:], evals])
+        bounds = [0, k] if runs is None else runs.tolist()
+        unrounded = de if self.relative else np.empty(k)
+        filament, e = self.filament, self.e
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b - a == 1:  # a one-segment run: its sum and cumulative sum are the segment's E
+                step = de[a]
+                if not self.relative:
+                    unrounded[a] = e + step
+            else:
+                step = de[a:b].sum()
+                if not self.relative:
+                    unrounded[a:b] = e + np.cumsum(de[a:b])
+            filament += float(step)
+            if not self.relative:
+                e = float(e + step)
+        self.filament, self.e = filament, e
+        body = np.empty((k, 3))
+        body[:, :2] = pts[1:]
+        body[:, 2] = _round_arr(unrounded, 5)
         flat = body.ravel().tolist()
-        first = "G1 X%.3f Y%.3f E%.5f" % tuple(flat[:3])
         sets_feed = feed != self.f
-        if sets_feed:
-            first += f" F{feed}"
-            self.f = feed
+        self.f = feed
+        pieces = ["G1 X%.3f Y%.3f E%.5f" % tuple(flat[:3]) + (f" F{feed}\n" if sets_feed else "\n")]
+        done = 1
+        for at, note in (*notes, (k, None)):
+            pieces.append(("G1 X%.3f Y%.3f E%.5f\n" * (at - done)) % tuple(flat[3 * done : 3 * at]))
+            if note is not None:
+                pieces.append(note + "\n")
+            done = at
+        text = "".join(pieces)
+        move_lines = None
+        if notes:
+            move_lines = np.arange(k)
+            move_lines[1:] += np.searchsorted(np.array([at for at, _ in notes]), move_lines[1:], side="right")
         self._close_text()
-        self.write(first + "\n")
-        if len(body) > 1:
-            self.write(("G1 X%.3f Y%.3f E%.5f\n" * (len(body) - 1)) % tuple(flat[3:]))
-        self._add_block(body, feed, sets_feed)
+        self.write(text)
+        if self.z is not None:  # unknown Z: the lines stay text
+            targets = np.empty((k, 4))
+            targets[:, :2] = body[:, :2]
+            targets[:, 2] = self._printed_z()
+            targets[:, 3] = body[:, 2]
+            self.items.append(MoveBlock(targets, float(feed), sets_feed, k + len(notes), text, move_lines))
+            self.text_from = len(self.chunks)
         self.x, self.y = float(pts[-1, 0]), float(pts[-1, 1])
-        self.last_path = pts
+        self.last_path = pts[bounds[-2]:]  # a wipe goes back along the last run
 
 
 def wipe_points(path: np.ndarray, distance: float) -> np.ndarray:
@@ -1226,18 +1253,23 @@ def _extrude_variable(em: _Emitter, pp: _PreparedPath, epm: np.ndarray, feed: in
                       last_width: float | None) -> float | None:
     """A variable-width path: E per segment from `epm` (k,); in PrusaSlicer style one ;WIDTH: comment per
     run of segments of the same width to 0.01 mm (as PrusaSlicer writes its gap fill), so viewers and
-    the twin see each run's width. Returns the last ;WIDTH: written."""
+    the twin see each run's width (its mean). Returns the last ;WIDTH: written."""
     if not prusa:
         em.extrude(pp.pts, pp.seg, epm, feed)
         return last_width
     rounded = np.round(pp.widths, 2)
-    bounds = np.r_[0, np.flatnonzero(np.diff(rounded)) + 1, len(rounded)]
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        width = float(pp.widths[a:b].mean())
+    bounds = np.r_[0, np.flatnonzero(rounded[1:] != rounded[:-1]) + 1, len(rounded)]
+    widths = pp.widths[bounds[:-1]]  # a one-segment run's mean is its width
+    for j in np.flatnonzero(np.diff(bounds) > 1).tolist():
+        widths[j] = pp.widths[bounds[j] : bounds[j + 1]].mean()
+    notes = []
+    for at, width in zip(bounds[:-1].tolist(), widths.tolist()):
         if width != last_width:
-            em.line(f";WIDTH:{fmt_num(width, 3)}")
+            notes.append((at, f";WIDTH:{fmt_num(width, 3)}"))
             last_width = width
-        em.extrude(pp.pts[a : b + 1], pp.seg[a:b], epm[a:b], feed)
+    if notes and notes[0][0] == 0:  # the first run's width goes before the block
+        em.line(notes.pop(0)[1])
+    em.extrude(pp.pts, pp.seg, epm, feed, bounds, notes)
     return last_width
 
 

@@ -665,10 +665,13 @@ def _differing_fields(a, b) -> list[str]:
 
 
 def _block(lines: list[str], z: float, feed: float) -> MoveBlock:
-    """A MoveBlock of ``G1 X Y E`` lines at logical Z `z`, its numbers read from the words."""
-    words = [{w[0]: float(w[1:]) for w in line.split()[1:]} for line in lines]
+    """A MoveBlock of ``G1 X Y E`` lines (and comment lines, ';…') at logical Z `z`, its numbers read
+    from the words."""
+    moves = [k for k, line in enumerate(lines) if not line.startswith(";")]
+    words = [{w[0]: float(w[1:]) for w in lines[k].split()[1:]} for k in moves]
     targets = np.array([[w["X"], w["Y"], z, w["E"]] for w in words]).reshape(-1, 4)
-    return MoveBlock(targets, feed, "F" in words[0], len(lines), "".join(line + "\n" for line in lines))
+    move_lines = None if len(moves) == len(lines) else np.array(moves)
+    return MoveBlock(targets, feed, "F" in words[0], len(lines), "".join(line + "\n" for line in lines), move_lines)
 
 
 def _items(parts) -> GcodeItems:
@@ -690,7 +693,8 @@ BLOCK_PROGRAM = [
     ";WIPE_START\n",
     _block(["G1 X12.000 Y10.000 E-0.10000 F3000"], 0.2, 3000),
     ";WIPE_END\nM220 S50\n",
-    _block(["G1 X15.000 Y15.000 E0.30000"], 0.2, 3000),
+    _block(["G1 X15.000 Y15.000 E0.30000", ";WIDTH:0.3", "G1 X15.500 Y15.000 E0.01000", "G1 X15.500 Y15.000 E0.00000",
+            ";WIDTH:0.31", ";WIDTH:0.32", "G1 X15.700 Y15.100 E0.01000"], 0.2, 3000),
     _block(["G1 X16.000 Y15.000 E0.20000 F1200", "G1 X16.500 Y15.250 E0.02000"], 0.2, 1200),
     "M220 S100\nG92 X0 Y0 E0\n;TYPE:Solid infill\n",
     _block(["G1 X5.000 Y5.000 E0.30000 F1500", "G1 X0.000 Y0.000 E0.00000", "G1 X0.000 Y0.000 E0.00000"], 0.2, 1500),
@@ -808,8 +812,13 @@ def test_rendered_items_are_the_text_and_its_numbers(rendered):
             for m in re.finditer(r"^G[01] .*?\bZ(-?[\d.]+)", item, re.M):
                 z = float(m.group(1))
             continue
-        lines = item.text.splitlines()
-        assert item.lines == len(lines) == len(item.targets) and item.targets.dtype == np.float64
+        every = item.text.splitlines()
+        moves = [k for k, line in enumerate(every) if not line.startswith(";")]
+        lines = [every[k] for k in moves]
+        assert item.lines == len(every) and len(lines) == len(item.targets) and item.targets.dtype == np.float64
+        # comment lines among the moves: only a variable-width path's ;WIDTH: changes, never first
+        assert all(every[k].startswith(";WIDTH:") for k in set(range(len(every))) - set(moves)) and moves[:1] == [0]
+        np.testing.assert_array_equal(np.arange(len(every)) if item.move_lines is None else item.move_lines, moves)
         words = [dict((w[0], float(w[1:])) for w in line.split()[1:]) for line in lines]
         assert all(line.startswith("G1 X") for line in lines)
         assert [("F" in w) for w in words] == [item.sets_feed] + [False] * (len(words) - 1)

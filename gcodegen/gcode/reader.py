@@ -83,18 +83,21 @@ def klipper_args(code: str) -> dict[str, str]:
 
 @dataclass(frozen=True, eq=False)
 class MoveBlock:
-    """`lines` consecutive ``G1 X.. Y.. E..`` lines (no Z word; an F word on the first line only)
-    given as the numbers their text reads as, so a reader need not parse them.
+    """Consecutive ``G1 X.. Y.. E..`` lines (no Z word; an F word on the first move only), maybe with
+    comment-only lines among them that set no reader state (our ``;WIDTH:`` changes along a
+    variable-width path), given as the numbers their text reads as, so a reader need not parse them.
 
     Attributes:
-        targets: (lines, 4) float64 X, Y, Z, E of each line, mm: X, Y and E exactly the floats of
-            the line's words (logical coordinates; E absolute or relative, as the file's M82 / M83
+        targets: (moves, 4) float64 X, Y, Z, E of each move line, mm: X, Y and E exactly the floats
+            of the line's words (logical coordinates; E absolute or relative, as the file's M82 / M83
             has it), Z the current logical Z (constant: the lines carry no Z word).
-        feed: the F of the lines, mm/min: the first line's F word, else the one in force.
-        sets_feed: the first line carries that F word.
-        lines: number of G-code lines (= len(targets)).
+        feed: the F of the lines, mm/min: the first move's F word, else the one in force.
+        sets_feed: the first move carries that F word.
+        lines: number of text lines (= len(targets) + the comment lines).
         text: the lines themselves, each '\\n'-terminated (read instead of the numbers when the
             file is in relative XYZ (G91) or inch (G20) mode there).
+        move_lines: (moves,) int, the 0-based line within `text` of each move; None when there are
+            no comment lines (move k is line k).
     """
 
     targets: np.ndarray
@@ -102,6 +105,7 @@ class MoveBlock:
     sets_feed: bool
     lines: int
     text: str
+    move_lines: np.ndarray | None = None
 
 
 class GcodeItems(tuple):
