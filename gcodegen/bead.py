@@ -93,11 +93,17 @@ def filament_area(profile) -> float:
 def e_per_mm(width, height: float, profile, shape: str = "stadium"):
     """Filament length per mm of path for a bead of `width` (mm, or an (n,) array of widths: variable-width
     gap fill and thin walls) on a layer of `height` (× the profile's extrusion multiplier)."""
+    return e_per_mm_of(width, height, float(profile.print.extrusion_multiplier), filament_area(profile), shape)
+
+
+def e_per_mm_of(width, height: float, multiplier: float, filament_mm2: float, shape: str = "stadium"):
+    """`e_per_mm` from the extrusion multiplier and the filament's cross-section (mm²) themselves (the
+    writer looks them up once per print, not once per path)."""
     area = cross_section_area(width, height, shape)
-    if isinstance(width, np.ndarray):  # (one reduction each: the writer calls this once per gap-fill path)
+    if isinstance(width, np.ndarray):  # one reduction each
         bad = width.size == 0 or width.min() <= 0 or area.min() <= 0
     else:
-        bad = np.any(np.asarray(width) <= 0) or np.any(np.asarray(area) <= 0)
+        bad = width <= 0 or area <= 0
     if bad or height <= 0:
         raise ValueError(f"extrusion width {np.min(width)}..{np.max(width)} and layer height {height} give no cross-section")
-    return area * float(profile.print.extrusion_multiplier) / filament_area(profile)
+    return area * multiplier / filament_mm2

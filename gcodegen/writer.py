@@ -52,7 +52,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from gcodegen.bead import cross_section_area, e_per_mm, filament_area, stadium_area, width_from_area  # noqa: F401 (re-exported)
+from gcodegen.bead import cross_section_area, e_per_mm, e_per_mm_of, filament_area, stadium_area, width_from_area  # noqa: F401 (re-exported)
 from gcodegen.estimate import format_duration
 from gcodegen.gcode.flavors import Flavor, flavor
 from gcodegen.gcode.reader import GcodeItems, MoveBlock
@@ -705,6 +705,8 @@ class _Emitter:
         self.y: float | None = None
         self.z: float | None = None
         self.filament = 0.0
+        self.multiplier = float(profile.print.extrusion_multiplier)  # for gcodegen.bead.e_per_mm_of
+        self.filament_mm2 = filament_area(profile)
         self.object_name = "part"  # its label (object_label_name)
 
     def write(self, text: str) -> None:
@@ -1231,7 +1233,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         if fan_on:  # after the ;TYPE: line, as PrusaSlicer's bridge fan
             em.set_fan(cool.bridge_fan_speed if pp.kind in ROUND_KINDS else layer_fan)
         if pp.widths is not None:
-            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile), _feed(float(speed)), prusa, last_width)
+            last_width = _extrude_variable(em, pp, e_per_mm_of(pp.widths, h, em.multiplier, em.filament_mm2), _feed(float(speed)), prusa, last_width)
             continue
         shape = "round" if pp.kind in ROUND_KINDS else "stadium"
         # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
@@ -1241,7 +1243,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
             em.line(f";WIDTH:{fmt_num(shown)}")
             last_width = shown
         if (pp.width, shape) not in epm:
-            epm[(pp.width, shape)] = e_per_mm(pp.width, h, profile, shape)
+            epm[(pp.width, shape)] = e_per_mm_of(pp.width, h, em.multiplier, em.filament_mm2, shape)
         em.extrude(pp.pts, pp.seg, epm[(pp.width, shape)], _feed(float(speed)))
     if in_object:
         for line in object_stop_lines(profile, em.object_name):
