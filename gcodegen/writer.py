@@ -46,7 +46,8 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -924,23 +925,35 @@ def render_body(
     layer_offsets, layer_times, slowed = [], [], []
     prints_part = False
     top_z = 0.0  # the top of the highest layer that prints
-    for li, lay in enumerate(layers):
-        if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
-            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
-        row = _prepare_row(lay, li, offset, profile)
-        prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
-        hull_points.append(_hull_corners([pp.pts for pp in row if pp.kind not in _NOT_THE_OBJECT]))
-        if row:
-            top_z = float(lay.z_top)
-            every = np.concatenate([pp.pts for pp in row])
-            lo = np.minimum(lo, every.min(axis=0))
-            hi = np.maximum(hi, every.max(axis=0))
-        layer_z.append(float(lay.z_top))
-        layer_offsets.append(em.length)
-        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, _layer_travel(lay, offset, profile, travel_cache))
-        layer_times.append(seconds)
-        if was_slowed:
-            slowed.append(li)
+    plan = lambda lay, row, cur: _plan_travels(lay, row, cur, offset, profile, travel_cache)  # noqa: E731
+    with ThreadPoolExecutor(1, thread_name_prefix="travel") as ahead:  # one thread: the cache is its alone
+        rows = _prepared_rows(layers, offset, profile)
+        following = next(rows, None)
+        pending = (None, ahead.submit(plan, *following, None)) if following is not None else None
+        li = -1
+        while following is not None:
+            (lay, row), following, li = following, next(rows, None), li + 1
+            prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
+            hull_points.append(_hull_corners([pp.pts for pp in row if pp.kind not in _NOT_THE_OBJECT]))
+            if row:
+                top_z = float(lay.z_top)
+                every = np.concatenate([pp.pts for pp in row])
+                lo = np.minimum(lo, every.min(axis=0))
+                hi = np.maximum(hi, every.max(axis=0))
+            layer_z.append(float(lay.z_top))
+            layer_offsets.append(em.length)
+            cur = None if em.x is None else (em.x, em.y)
+            planned_from, planning = pending
+            travels = planning.result()
+            if planned_from != cur:  # the guess was wrong (a wipe on an empty layer): plan from where the nozzle is
+                travels = plan(lay, row, cur)
+            if following is not None:  # the next layer's travels, planned while this one is written
+                guess = _nozzle_after(row, cur)
+                pending = (guess, ahead.submit(plan, *following, guess))
+            seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, travels)
+            layer_times.append(seconds)
+            if was_slowed:
+                slowed.append(li)
     if not layer_z:
         raise UserError("nothing to print: there are no layers (is the part empty, or thinner than the first layer?)")
     if not prints_part:
@@ -1008,6 +1021,23 @@ def render_body(
     )
 
 
+def _nozzle_after(row: list[_PreparedPath], cur: tuple[float, float] | None) -> tuple[float, float] | None:
+    """Where the nozzle will be after writing `row` from `cur`: its last path's end (an empty layer
+    leaves it where it is, unless a layer-change wipe moves it; render_body then plans again)."""
+    return (float(row[-1].pts[-1, 0]), float(row[-1].pts[-1, 1])) if row else cur
+
+
+def _prepared_rows(layers: Iterable[LayerPaths], offset: np.ndarray, profile: Profile) -> Iterator[tuple[LayerPaths, list[_PreparedPath]]]:
+    """(layer, its prepared paths (`_prepare_row`)) of each of `layers`; ValueError unless z_top rises
+    and heights are > 0."""
+    z = 0.0
+    for li, lay in enumerate(layers):
+        if not (lay.height > 0 and lay.z_top > (z if li else 0.0) - 1e-9):
+            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
+        z = float(lay.z_top)
+        yield lay, _prepare_row(lay, li, offset, profile)
+
+
 def _hull_corners(pieces: list[np.ndarray]) -> np.ndarray:
     """(K, 2) corners of the convex hull of the (n, 2) point arrays `pieces` ((0, 2) when none)."""
     if not pieces:
@@ -1068,12 +1098,24 @@ def layer_fan_speed(layer_time: float, cooling) -> float:
     return least
 
 
-def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile, cache: TravelCache) -> LayerTravel:
-    """The travel planner of a layer: its islands (LayerPaths.boundaries; none: every travel is taken
-    as leaving the part) when retraction.combing is on."""
+def _plan_travels(lay: LayerPaths, row: list[_PreparedPath], cur: tuple[float, float] | None, offset: np.ndarray,
+                  profile: Profile, cache: TravelCache) -> list[Travel | None]:
+    """Per path of `row` (the layer's prepared paths), the travel to its start from the previous path's
+    end (the first path's from `cur`, the nozzle's XY before the layer; None: the print's first move,
+    not planned), None where the nozzle is there already. All in one LayerTravel.plan_all call, combed
+    inside the layer's islands (LayerPaths.boundaries; none: every travel is taken as leaving the part)
+    when retraction.combing is on."""
+    if not row:
+        return []
+    starts = np.array([pp.pts[0] for pp in row])
+    ends = np.array([pp.pts[-1] for pp in row[:-1]]).reshape(-1, 2)
+    froms = np.vstack([[cur if cur is not None else starts[0]], ends])  # where each path's travel starts
+    moving = np.any(np.abs(starts - froms) > _XY_EPS, axis=1)
     islands = islands_of(getattr(lay, "boundaries", None)) if profile.retraction.combing else []
-    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache,
-                       max_detour=profile.retraction.combing_max_detour)
+    planner = LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache,
+                          max_detour=profile.retraction.combing_max_detour)
+    plans = iter(planner.plan_all(froms[moving], starts[moving]))
+    return [next(plans) if move else None for move in moving.tolist()]
 
 
 def needs_retraction(travel: Travel, retraction) -> bool:
@@ -1145,9 +1187,9 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
 
 
 def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath], profile: Profile,
-                prusa: bool, planner: LayerTravel) -> tuple[float, bool]:
-    """Write layer `li`: its comments, temperature/fan changes and paths with travels (planned by
-    `planner`: combed inside the part where it can) and retractions.
+                prusa: bool, planned: list[Travel | None]) -> tuple[float, bool]:
+    """Write layer `li`: its comments, temperature/fan changes and paths with travels (`planned`, per
+    path, by `_plan_travels`: combed inside the part where it can) and retractions.
 
     Returns (the simple time model of the layer, s; whether the minimum layer time slowed it).
     """
@@ -1161,19 +1203,12 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     cur = None if em.x is None else np.array([em.x, em.y])
     fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
     travels = []  # (planned travel or None for no move, retract?, hop mm) per path
-    if row:
-        starts = np.array([pp.pts[0] for pp in row])
-        ends = np.array([pp.pts[-1] for pp in row[:-1]]).reshape(-1, 2)
-        froms = np.vstack([[cur if cur is not None else starts[0]], ends])  # where each path's travel starts
-        moving = np.any(np.abs(starts - froms) > _XY_EPS, axis=1)
-        plans = iter(planner.plan_all(froms[moving], starts[moving]))
-    for k, pp in enumerate(row):
+    for k, (pp, plan) in enumerate(zip(row, planned)):
         if k == 0 and cur is None:  # the print's first move
             travels.append((Travel(pp.pts[:1].repeat(2, axis=0), True, 0.0), False, 0.0))
-        elif not moving[k]:
+        elif plan is None:
             travels.append((None, False, 0.0))
         else:
-            plan = next(plans)
             retracting = needs_retraction(plan, r)
             hop = r.z_hop if retracting and (plan.leaves_part or not r.z_hop_only_when_leaving) else 0.0
             travels.append((plan, retracting, hop))

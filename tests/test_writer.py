@@ -536,3 +536,23 @@ def test_variable_width_path_gets_e_per_segment_and_width_comments():
     assert [line for line in body.splitlines() if line.startswith(";WIDTH:")][:3] == [";WIDTH:0.3", ";WIDTH:0.4", ";WIDTH:0.6"]
     with pytest.raises(ValueError, match="widths"):
         write_gcode([LayerPaths(0, 0.2, 0.2, [Path("gap_fill", pts, False, 0.4, widths=widths[:3])])], prof, OFFSET)
+
+
+def test_travels_planned_ahead_are_those_planned_in_turn(monkeypatch):
+    """The writer plans a layer's travels while it writes the one before, from where that layer will
+    leave the nozzle; where the guess is wrong (a wipe on an empty layer moves the nozzle) it plans
+    again from where the nozzle is: the G-code is the same as when every guess is wrong."""
+    import gcodegen.writer as writer
+
+    prof = profile("prusa_mk3s", "pla", "retraction.wipe=true", "retraction.retract_on_layer_change=true")
+    hole = np.array([[8.0, 8.0], [8.0, 12.0], [12.0, 12.0], [12.0, 8.0]])
+    islands = [np.vstack([SQUARE, SQUARE[:1]]), np.vstack([hole, hole[:1]])]
+    layers = []
+    for i, z in enumerate([0.2, 0.4, 0.6, 0.8]):
+        paths = [] if i == 2 else [Path("perimeter", SQUARE + 0.5 * i, True, 0.45),
+                                    Path("internal_infill", np.array([[1.0, 1.0 + i], [19.0, 18.0 - i]]), False, 0.45)]
+        layers.append(LayerPaths(i, z, 0.2, paths, boundaries=islands))
+    ahead = render_body(layers, prof, OFFSET).text
+    monkeypatch.setattr(writer, "_nozzle_after", lambda row, cur: (-1.0, -1.0))
+    assert render_body(layers, prof, OFFSET).text == ahead
+    assert ahead.count("G1 X") > 10 and "wipe and retract" in ahead
