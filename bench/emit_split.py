@@ -1,8 +1,11 @@
-"""CPU seconds of one `stl2gcode` slice spent in travel planning, layer emission and the estimate.
+"""CPU seconds of one `stl2gcode` slice spent in ordering, travel planning, layer emission and the estimate.
 
 Runs the command line in this process (run it serial: STL2GCODE_JOBS=1) with timers around
-`gcodegen.travel.LayerTravel.plan_all`, `gcodegen.writer._emit_layer` (which includes plan_all) and
-`gcodegen.estimate.estimate_gcode`, and prints them with the process's total CPU time.
+`gcodegen.regions._order_layer` (ordering), `gcodegen.travel.LayerTravel.plan_all`, `gcodegen.writer._prepare_row`,
+`gcodegen.writer._emit_layer` and `gcodegen.estimate.estimate_gcode`, and prints them with the
+process's total CPU time. Each timer counts the CPU of the thread it runs in (time.thread_time): the
+writer plans a layer's travels in a thread of its own while it writes the layer before, so
+`_emit_layer` no longer includes plan_all (before that change, it did).
 
     STL2GCODE_JOBS=1 PYTHONPATH=. python bench/emit_split.py PART.stl -o OUT.gcode [stl2gcode options]
 """
@@ -14,6 +17,7 @@ import sys
 import time
 
 import gcodegen.estimate as estimate
+import gcodegen.regions as regions
 import gcodegen.travel as travel
 import gcodegen.writer as writer
 
@@ -21,21 +25,23 @@ SPENT: collections.Counter = collections.Counter()
 
 
 def timed(owner, name: str, label: str) -> None:
-    """Replace owner.name by a wrapper adding its CPU seconds to SPENT[label]."""
+    """Replace owner.name by a wrapper adding its thread's CPU seconds to SPENT[label]."""
     inner = getattr(owner, name)
 
     def wrapper(*args, **kwargs):
-        start = time.process_time()
+        start = time.thread_time()
         try:
             return inner(*args, **kwargs)
         finally:
-            SPENT[label] += time.process_time() - start
+            SPENT[label] += time.thread_time() - start
 
     setattr(owner, name, wrapper)
 
 
 def main(argv: list[str]) -> int:
+    timed(regions, "_order_layer", "_order_layer")
     timed(travel.LayerTravel, "plan_all", "plan_all")
+    timed(writer, "_prepare_row", "_prepare_row")
     timed(writer, "_emit_layer", "_emit_layer")
     timed(estimate, "estimate_gcode", "estimate_gcode")
     from plugin.cli import main as cli_main
