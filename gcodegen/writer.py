@@ -926,7 +926,10 @@ def render_body(
     prints_part = False
     top_z = 0.0  # the top of the highest layer that prints
     plan = lambda lay, row, cur: _plan_travels(lay, row, cur, offset, profile, travel_cache)  # noqa: E731
-    with ThreadPoolExecutor(1, thread_name_prefix="travel") as ahead:  # one thread: the cache is its alone
+    # One thread, so the cache is its alone and used in layer order. It starts after the first layer is
+    # drawn from `layers`, when the planning workers are forked already (a fork-context pool launches
+    # all its workers at its first submit), and ends with this block: no fork sees it running.
+    with ThreadPoolExecutor(1, thread_name_prefix="travel") as ahead:
         rows = _prepared_rows(layers, offset, profile)
         following = next(rows, None)
         pending = (None, ahead.submit(plan, *following, None)) if following is not None else None
