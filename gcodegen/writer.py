@@ -48,13 +48,14 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 import numpy as np
 
-from gcodegen.bead import cross_section_area, e_per_mm, filament_area, stadium_area, width_from_area  # noqa: F401 (re-exported)
+from gcodegen.bead import cross_section_area, e_per_mm, e_per_mm_of, filament_area, stadium_area, width_from_area  # noqa: F401 (re-exported)
 from gcodegen.estimate import format_duration
 from gcodegen.gcode.flavors import Flavor, flavor
 from gcodegen.gcode.reader import GcodeItems, MoveBlock
@@ -703,10 +704,14 @@ class _Emitter:
         self.e = 0.0  # E axis value (absolute mode)
         self.retracted = 0.0
         self.f: int | None = None
+        self._z_key: float | None = None  # the Z that _z_printed is the printed form of
+        self._z_printed = 0.0
         self.x: float | None = None
         self.y: float | None = None
         self.z: float | None = None
         self.filament = 0.0
+        self.multiplier = float(profile.print.extrusion_multiplier)  # for gcodegen.bead.e_per_mm_of
+        self.filament_mm2 = filament_area(profile)
         self.object_name = "part"  # its label (object_label_name)
 
     def write(self, text: str) -> None:
@@ -727,21 +732,11 @@ class _Emitter:
         self._close_text()
         return GcodeItems(self.items)
 
-    def _add_block(self, xye: np.ndarray, feed: int, sets_feed: bool) -> None:
-        """Record the lines written since `_close_text` as a MoveBlock of the (k, 3) X, Y, E they print.
-
-        The values are the printed ones (rounded to 3 and 5 decimals, they read back as the same
-        floats); Z is the current Z as its ``G1 Z`` line printed it. Unknown Z: they stay text.
-        """
-        if self.z is None:
-            return
-        targets = np.empty((len(xye), 4))
-        targets[:, :2] = xye[:, :2]
-        targets[:, 2] = float(fmt_fixed(self.z, 3))
-        targets[:, 3] = xye[:, 2]
-        text = "".join(self.chunks[self.text_from :])
-        self.items.append(MoveBlock(targets, float(feed), sets_feed, len(xye), text))
-        self.text_from = len(self.chunks)
+    def _printed_z(self) -> float:
+        """The current Z as its ``G1 Z`` line printed it (3 decimals), the Z of the moves that follow."""
+        if self._z_key != self.z:
+            self._z_key, self._z_printed = self.z, float(fmt_fixed(self.z, 3))
+        return self._z_printed
 
     def _e_word(self, de: float) -> str:
         if self.relative:
@@ -819,29 +814,64 @@ class _Emitter:
         self.x, self.y = x, y
         self.last_path = None
 
-    def extrude(self, pts: np.ndarray, seg: np.ndarray, epm: float, feed: int) -> None:
-        """Extrusion moves along pts[1:], E from the segment lengths × epm, at feedrate `feed`."""
+    def extrude(self, pts: np.ndarray, seg: np.ndarray, epm: float | np.ndarray, feed: int,
+                runs: np.ndarray | None = None, notes: Sequence[tuple[int, str]] = ()) -> None:
+        """Extrusion moves along pts[1:] ((k + 1, 2) rounded machine XY) at feedrate `feed`, E from the
+        segment lengths `seg` (k,) × `epm` (filament mm per mm: one number or (k,)); one MoveBlock.
+
+        runs: (r + 1,) ascending segment indices from 0 to k cutting a variable-width path into its runs
+            of one ;WIDTH: (None: one run). The filament total and an absolute E axis advance run by
+            run (each run's own sum), so the numbers do not depend on how runs share a block.
+        notes: (segment index > 0, comment line) pairs, ascending: each line is written just before
+            that segment's move (a ;WIDTH: change inside the path).
+        """
+        k = len(seg)
         de = seg * epm
-        self.filament += float(de.sum())
-        if self.relative:
-            evals = _round_arr(de, 5)
-        else:
-            evals = _round_arr(self.e + np.cumsum(de), 5)
-            self.e = float(self.e + de.sum())
-        body = np.column_stack([pts[1:], evals])
+        bounds = [0, k] if runs is None else runs.tolist()
+        unrounded = de if self.relative else np.empty(k)
+        filament, e = self.filament, self.e
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b - a == 1:  # a one-segment run: its sum and cumulative sum are the segment's E
+                step = de[a]
+                if not self.relative:
+                    unrounded[a] = e + step
+            else:
+                step = de[a:b].sum()
+                if not self.relative:
+                    unrounded[a:b] = e + np.cumsum(de[a:b])
+            filament += float(step)
+            if not self.relative:
+                e = float(e + step)
+        self.filament, self.e = filament, e
+        body = np.empty((k, 3))
+        body[:, :2] = pts[1:]
+        body[:, 2] = _round_arr(unrounded, 5)
         flat = body.ravel().tolist()
-        first = "G1 X%.3f Y%.3f E%.5f" % tuple(flat[:3])
         sets_feed = feed != self.f
-        if sets_feed:
-            first += f" F{feed}"
-            self.f = feed
+        self.f = feed
+        pieces = ["G1 X%.3f Y%.3f E%.5f" % tuple(flat[:3]) + (f" F{feed}\n" if sets_feed else "\n")]
+        done = 1
+        for at, note in (*notes, (k, None)):
+            pieces.append(("G1 X%.3f Y%.3f E%.5f\n" * (at - done)) % tuple(flat[3 * done : 3 * at]))
+            if note is not None:
+                pieces.append(note + "\n")
+            done = at
+        text = "".join(pieces)
+        move_lines = None
+        if notes:
+            move_lines = np.arange(k)
+            move_lines[1:] += np.searchsorted(np.array([at for at, _ in notes]), move_lines[1:], side="right")
         self._close_text()
-        self.write(first + "\n")
-        if len(body) > 1:
-            self.write(("G1 X%.3f Y%.3f E%.5f\n" * (len(body) - 1)) % tuple(flat[3:]))
-        self._add_block(body, feed, sets_feed)
+        self.write(text)
+        if self.z is not None:  # unknown Z: the lines stay text
+            targets = np.empty((k, 4))
+            targets[:, :2] = body[:, :2]
+            targets[:, 2] = self._printed_z()
+            targets[:, 3] = body[:, 2]
+            self.items.append(MoveBlock(targets, float(feed), sets_feed, k + len(notes), text, move_lines))
+            self.text_from = len(self.chunks)
         self.x, self.y = float(pts[-1, 0]), float(pts[-1, 1])
-        self.last_path = pts
+        self.last_path = pts[bounds[-2]:]  # a wipe goes back along the last run
 
 
 def wipe_points(path: np.ndarray, distance: float) -> np.ndarray:
@@ -899,23 +929,38 @@ def render_body(
     layer_offsets, layer_times, slowed = [], [], []
     prints_part = False
     top_z = 0.0  # the top of the highest layer that prints
-    for li, lay in enumerate(layers):
-        if not (lay.height > 0 and lay.z_top > (layer_z[-1] if layer_z else 0.0) - 1e-9):
-            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
-        row = _prepare_row(lay, li, offset, profile)
-        prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
-        hull_points.append(_hull_corners([pp.pts for pp in row if pp.kind not in _NOT_THE_OBJECT]))
-        if row:
-            top_z = float(lay.z_top)
-            every = np.concatenate([pp.pts for pp in row])
-            lo = np.minimum(lo, every.min(axis=0))
-            hi = np.maximum(hi, every.max(axis=0))
-        layer_z.append(float(lay.z_top))
-        layer_offsets.append(em.length)
-        seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, _layer_travel(lay, offset, profile, travel_cache))
-        layer_times.append(seconds)
-        if was_slowed:
-            slowed.append(li)
+    plan = lambda lay, row, cur: _plan_travels(lay, row, cur, offset, profile, travel_cache)  # noqa: E731
+    # One thread, so the cache is its alone and used in layer order. It starts after the first layer is
+    # drawn from `layers`, when the planning workers are forked already (a fork-context pool launches
+    # all its workers at its first submit), and ends with this block: no fork sees it running.
+    with ThreadPoolExecutor(1, thread_name_prefix="travel") as ahead:
+        rows = _prepared_rows(layers, offset, profile)
+        following = next(rows, None)
+        pending = (None, ahead.submit(plan, *following, None)) if following is not None else None
+        li = -1
+        while following is not None:
+            (lay, row), following, li = following, next(rows, None), li + 1
+            prints_part = prints_part or any(pp.kind not in _NOT_THE_PART for pp in row)
+            hull_points.append(_hull_corners([pp.pts for pp in row if pp.kind not in _NOT_THE_OBJECT]))
+            if row:
+                top_z = float(lay.z_top)
+                every = np.concatenate([pp.pts for pp in row])
+                lo = np.minimum(lo, every.min(axis=0))
+                hi = np.maximum(hi, every.max(axis=0))
+            layer_z.append(float(lay.z_top))
+            layer_offsets.append(em.length)
+            cur = None if em.x is None else (em.x, em.y)
+            planned_from, planning = pending
+            travels = planning.result()
+            if planned_from != cur:  # the guess was wrong (a wipe on an empty layer): plan from where the nozzle is
+                travels = plan(lay, row, cur)
+            if following is not None:  # the next layer's travels, planned while this one is written
+                guess = _nozzle_after(row, cur)
+                pending = (guess, ahead.submit(plan, *following, guess))
+            seconds, was_slowed = _emit_layer(em, li, lay, row, profile, prusa, travels)
+            layer_times.append(seconds)
+            if was_slowed:
+                slowed.append(li)
     if not layer_z:
         raise UserError("nothing to print: there are no layers (is the part empty, or thinner than the first layer?)")
     if not prints_part:
@@ -983,6 +1028,23 @@ def render_body(
     )
 
 
+def _nozzle_after(row: list[_PreparedPath], cur: tuple[float, float] | None) -> tuple[float, float] | None:
+    """Where the nozzle will be after writing `row` from `cur`: its last path's end (an empty layer
+    leaves it where it is, unless a layer-change wipe moves it; render_body then plans again)."""
+    return (float(row[-1].pts[-1, 0]), float(row[-1].pts[-1, 1])) if row else cur
+
+
+def _prepared_rows(layers: Iterable[LayerPaths], offset: np.ndarray, profile: Profile) -> Iterator[tuple[LayerPaths, list[_PreparedPath]]]:
+    """(layer, its prepared paths (`_prepare_row`)) of each of `layers`; ValueError unless z_top rises
+    and heights are > 0."""
+    z = 0.0
+    for li, lay in enumerate(layers):
+        if not (lay.height > 0 and lay.z_top > (z if li else 0.0) - 1e-9):
+            raise ValueError(f"layer {lay.index}: z_top {lay.z_top} and height {lay.height} must increase / be > 0")
+        z = float(lay.z_top)
+        yield lay, _prepare_row(lay, li, offset, profile)
+
+
 def _hull_corners(pieces: list[np.ndarray]) -> np.ndarray:
     """(K, 2) corners of the convex hull of the (n, 2) point arrays `pieces` ((0, 2) when none)."""
     if not pieces:
@@ -1043,12 +1105,24 @@ def layer_fan_speed(layer_time: float, cooling) -> float:
     return least
 
 
-def _layer_travel(lay: LayerPaths, offset: np.ndarray, profile: Profile, cache: TravelCache) -> LayerTravel:
-    """The travel planner of a layer: its islands (LayerPaths.boundaries; none: every travel is taken
-    as leaving the part) when retraction.combing is on."""
+def _plan_travels(lay: LayerPaths, row: list[_PreparedPath], cur: tuple[float, float] | None, offset: np.ndarray,
+                  profile: Profile, cache: TravelCache) -> list[Travel | None]:
+    """Per path of `row` (the layer's prepared paths), the travel to its start from the previous path's
+    end (the first path's from `cur`, the nozzle's XY before the layer; None: the print's first move,
+    not planned), None where the nozzle is there already. All in one LayerTravel.plan_all call, combed
+    inside the layer's islands (LayerPaths.boundaries; none: every travel is taken as leaving the part)
+    when retraction.combing is on."""
+    if not row:
+        return []
+    starts = np.array([pp.pts[0] for pp in row])
+    ends = np.array([pp.pts[-1] for pp in row[:-1]]).reshape(-1, 2)
+    froms = np.vstack([[cur if cur is not None else starts[0]], ends])  # where each path's travel starts
+    moving = np.any(np.abs(starts - froms) > _XY_EPS, axis=1)
     islands = islands_of(getattr(lay, "boundaries", None)) if profile.retraction.combing else []
-    return LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache,
-                       max_detour=profile.retraction.combing_max_detour)
+    planner = LayerTravel(islands, offset, combing_inset(profile.print.extrusion_width), cache=cache,
+                          max_detour=profile.retraction.combing_max_detour)
+    plans = iter(planner.plan_all(froms[moving], starts[moving]))
+    return [next(plans) if move else None for move in moving.tolist()]
 
 
 def needs_retraction(travel: Travel, retraction) -> bool:
@@ -1120,9 +1194,9 @@ def _emit_preamble(em: _Emitter, profile: Profile, start: str, prusa: bool, laye
 
 
 def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath], profile: Profile,
-                prusa: bool, planner: LayerTravel) -> tuple[float, bool]:
-    """Write layer `li`: its comments, temperature/fan changes and paths with travels (planned by
-    `planner`: combed inside the part where it can) and retractions.
+                prusa: bool, planned: list[Travel | None]) -> tuple[float, bool]:
+    """Write layer `li`: its comments, temperature/fan changes and paths with travels (`planned`, per
+    path, by `_plan_travels`: combed inside the part where it can) and retractions.
 
     Returns (the simple time model of the layer, s; whether the minimum layer time slowed it).
     """
@@ -1136,19 +1210,12 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
     cur = None if em.x is None else np.array([em.x, em.y])
     fixed = abs(z - (em.z if em.z is not None else 0.0)) / sp.z
     travels = []  # (planned travel or None for no move, retract?, hop mm) per path
-    if row:
-        starts = np.array([pp.pts[0] for pp in row])
-        ends = np.array([pp.pts[-1] for pp in row[:-1]]).reshape(-1, 2)
-        froms = np.vstack([[cur if cur is not None else starts[0]], ends])  # where each path's travel starts
-        moving = np.any(np.abs(starts - froms) > _XY_EPS, axis=1)
-        plans = iter(planner.plan_all(froms[moving], starts[moving]))
-    for k, pp in enumerate(row):
+    for k, (pp, plan) in enumerate(zip(row, planned)):
         if k == 0 and cur is None:  # the print's first move
             travels.append((Travel(pp.pts[:1].repeat(2, axis=0), True, 0.0), False, 0.0))
-        elif not moving[k]:
+        elif plan is None:
             travels.append((None, False, 0.0))
         else:
-            plan = next(plans)
             retracting = needs_retraction(plan, r)
             hop = r.z_hop if retracting and (plan.leaves_part or not r.z_hop_only_when_leaving) else 0.0
             travels.append((plan, retracting, hop))
@@ -1217,8 +1284,8 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
             last_height = bead_h
         if pp.widths is not None:
             shown_w = None if pp.height is None else width_from_area(cross_section_area(pp.widths, h) * scale, bead_h)
-            last_width = _extrude_variable(em, pp, e_per_mm(pp.widths, h, profile) * scale, _feed(float(speed)), prusa,
-                                           last_width, shown_w)
+            last_width = _extrude_variable(em, pp, e_per_mm_of(pp.widths, h, em.multiplier, em.filament_mm2) * scale,
+                                           _feed(float(speed)), prusa, last_width, shown_w)
             continue
         shape = "round" if pp.kind in ROUND_KINDS else "stadium"
         # a round bead's ;WIDTH: is that of the stadium of the same volume on this layer (what it
@@ -1231,7 +1298,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
             em.line(f";WIDTH:{fmt_num(shown)}")
             last_width = shown
         if (pp.width, shape, bead_h) not in epm:
-            epm[(pp.width, shape, bead_h)] = e_per_mm(pp.width, h, profile, shape) * scale
+            epm[(pp.width, shape, bead_h)] = e_per_mm_of(pp.width, h, em.multiplier, em.filament_mm2, shape) * scale
         em.extrude(pp.pts, pp.seg, epm[(pp.width, shape, bead_h)], _feed(float(speed)))
     if in_object:
         for line in object_stop_lines(profile, em.object_name):
@@ -1243,20 +1310,25 @@ def _extrude_variable(em: _Emitter, pp: _PreparedPath, epm: np.ndarray, feed: in
                       last_width: float | None, shown: np.ndarray | None = None) -> float | None:
     """A variable-width path: E per segment from `epm` (k,); in PrusaSlicer style one ;WIDTH: comment per
     run of segments of the same width to 0.01 mm (as PrusaSlicer writes its gap fill), so viewers and
-    the twin see each run's width (`shown` (k,): the widths to write, default the path's). Returns the
-    last ;WIDTH: written."""
+    the twin see each run's width (its mean; `shown` (k,): the widths to write, default the path's). Returns
+    the last ;WIDTH: written."""
     if not prusa:
         em.extrude(pp.pts, pp.seg, epm, feed)
         return last_width
     shown = pp.widths if shown is None else shown
     rounded = np.round(shown, 2)
-    bounds = np.r_[0, np.flatnonzero(np.diff(rounded)) + 1, len(rounded)]
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        width = float(shown[a:b].mean())
+    bounds = np.r_[0, np.flatnonzero(rounded[1:] != rounded[:-1]) + 1, len(rounded)]
+    widths = shown[bounds[:-1]]  # a one-segment run's mean is its width
+    for j in np.flatnonzero(np.diff(bounds) > 1).tolist():
+        widths[j] = shown[bounds[j] : bounds[j + 1]].mean()
+    notes = []
+    for at, width in zip(bounds[:-1].tolist(), widths.tolist()):
         if width != last_width:
-            em.line(f";WIDTH:{fmt_num(width, 3)}")
+            notes.append((at, f";WIDTH:{fmt_num(width, 3)}"))
             last_width = width
-        em.extrude(pp.pts[a : b + 1], pp.seg[a:b], epm[a:b], feed)
+    if notes and notes[0][0] == 0:  # the first run's width goes before the block
+        em.line(notes.pop(0)[1])
+    em.extrude(pp.pts, pp.seg, epm, feed, bounds, notes)
     return last_width
 
 
