@@ -2,7 +2,9 @@
 
 A near-vertical hole is printed at d_min over its whole depth (holeopt.layers.fine_hole_indices), and a
 layer is a whole-part layer: the outer walls far from the hole would print at 0.07 mm for nothing. Here,
-inside a run of equal thin layers, k consecutive layers (k·h ≤ printer.max_layer_height) form a *group*:
+consecutive thin layers whose heights add up to at most printer.max_layer_height form a *group* (k layers:
+three 0.07 mm layers on the MK3S's 0.25; thin layers of different heights too, as the cusp rule gives a
+horizontal hole's sides):
 
 - the paths that touch a hole's *zone* — the hull of the hole's wall (holeopt.layers.LayerReport.hole_points)
   grown by the perimeters' band, `perimeters · extrusion_width` — print on every layer as planned: the hole's
@@ -12,7 +14,7 @@ inside a run of equal thin layers, k consecutive layers (k·h ≤ printer.max_la
 
 This is PrusaSlicer's `infill_every_layers` / Cura's `infill_sparse_thickness`, for everything that is not a
 hole's wall. A group is combined only where it is safe: never on the first layer; the group's layers are
-equally thick and at least one hole's zone meets them; the k slices are the same outside the zones but for
+together no thicker than printer.max_layer_height and at least one hole's zone meets them; the k slices are the same outside the zones but for
 bands no wider than the cusp threshold δ (a vertical wall; a sloped wall where the cusp rule allows k·h, see
 `plan_groups`; a stepped one brings skins or overhangs, refused below); and outside the zones the k layers
 hold only `COMBINABLE` paths (no skins, bridges, overhangs, support, skirt). Groups are taken from the bottom of
@@ -40,15 +42,13 @@ COMBINABLE = ("perimeter", "external_perimeter", "thin_wall", "gap_fill", "inter
 #: without a cusp threshold, a group's slices may differ outside the zones by bands at most this wide, mm
 #: (a vertical wall: 0; a wall 85° steep over three 0.07 mm layers: 0.018)
 SAME_SLICE_TOL = 0.01
-#: equal layer heights, mm
-_HEIGHT_EPS = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
 class CombinePlan:
     """Where groups may start, before the paths are known.
 
-    candidates: {first layer index: (k, zone)} — layers first .. first + k − 1 are equally thick and a hole's
+    candidates: {first layer index: (k, zone)} — layers first .. first + k − 1 add up to at most the thickest layer and a hole's
         zone (shapely geometry, oriented frame) meets them. Candidates overlap; `combine_layers` takes them
         from the bottom, asking `start` (whether the slices agree outside the zone) only of those it reaches.
     outlines: the L slices; slope_tol: see `plan_groups`.
@@ -70,12 +70,17 @@ class CombinePlan:
         return (k, zone) if _same_outside(self.outlines[first : first + k], zone, self.slope_tol) else None
 
 
-def group_size(height: float, max_layer_height: float, setting: int) -> int:
-    """Layers of `height` (mm) printed as one outside the holes: `setting` 0 = as many as fit
-    `max_layer_height` (mm), 1 = none combined, n ≥ 2 = at most n (and as many as fit)."""
-    if setting == 1 or not height > 0:
+def group_size(heights, max_layer_height: float, setting: int) -> int:
+    """How many of the consecutive layers `heights` (a height, mm, or the (n,) heights from the group's first
+    layer up) print as one outside the holes: `setting` 0 = as many as fit together in `max_layer_height`
+    (mm), 1 = none combined, n ≥ 2 = at most n (and as many as fit)."""
+    h = np.asarray(heights, dtype=np.float64).reshape(-1)
+    if setting == 1 or not len(h) or not h[0] > 0:
         return 1
-    fit = int(math.floor((max_layer_height + 1e-9) / height))
+    if len(h) == 1:  # one height: as many layers of it as fit
+        fit = int(math.floor((max_layer_height + 1e-9) / h[0]))
+    else:
+        fit = int(np.searchsorted(np.cumsum(h), max_layer_height + 1e-9, side="right"))
     return max(1, fit if setting <= 0 else min(fit, int(setting)))
 
 
@@ -106,12 +111,13 @@ def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: li
     if setting == 1 or not zones:
         return CombinePlan(candidates)
     bottoms = tops - heights
+    reach = max(2, int(math.ceil(max_layer_height / max(float(heights[1:].min()), 1e-3)))) if len(heights) > 1 else 2
     for first in range(1, len(tops)):
-        k = group_size(float(heights[first]), max_layer_height, setting)
+        k = group_size(heights[first : first + reach], max_layer_height, setting)
         last = first + k - 1
-        if k < 2 or last >= len(tops) or np.abs(heights[first : last + 1] - heights[first]).max() > _HEIGHT_EPS:
+        if k < 2 or last >= len(tops):
             continue
-        lo, hi, margin = float(bottoms[first]), float(tops[last]), float(heights[first])
+        lo, hi, margin = float(bottoms[first]), float(tops[last]), float(heights[first : last + 1].max())
         near = [z for z, zlo, zhi in zones if zlo < hi + margin and zhi > lo - margin]
         if not near:
             continue

@@ -84,6 +84,10 @@ def test_group_size_fills_the_profiles_thickest_layer():
     assert group_size(0.07, 0.25, 1) == 1
     assert group_size(0.1, 0.25, 0) == 2
     assert group_size(0.2, 0.25, 0) == 1
+    # thin layers of different heights (a horizontal hole's sides under the cusp rule): as many as add up to 0.25
+    assert group_size([0.07, 0.08, 0.09, 0.1], 0.25, 0) == 3
+    assert group_size([0.12, 0.14, 0.07], 0.25, 0) == 1
+    assert group_size([0.1, 0.1, 0.05], 0.25, 2) == 2
 
 
 def test_block_prints_the_hole_every_layer_and_the_outer_walls_every_third(block):
