@@ -17,7 +17,8 @@ hole's wall. A group is combined only where it is safe: never on the first layer
 together no thicker than printer.max_layer_height and at least one hole's zone meets them; the k slices are the same outside the zones but for
 bands no wider than the cusp threshold δ (a vertical wall; a sloped wall where the cusp rule allows k·h, see
 `plan_groups`; a stepped one brings skins or overhangs, refused below); and outside the zones the k layers
-hold only `COMBINABLE` paths (no skins, bridges, overhangs, support, skirt). Groups are taken from the bottom of
+hold only `COMBINABLE` paths and internal solid infill that the top layer's covers (no top or bottom
+surfaces, bridges, overhangs, support, skirt). Groups are taken from the bottom of
 a run; where one is refused, the next starts one layer higher.
 
 `print.combine_every_layers` (profiles/README.md): 1 = off (the old G-code, byte for byte), 0 = as many
@@ -39,6 +40,14 @@ from gcodegen.toolpath import LayerPaths, Path
 
 #: kinds that may print once for a group (k layers tall) outside the holes' zones
 COMBINABLE = ("perimeter", "external_perimeter", "thin_wall", "gap_fill", "internal_infill")
+#: internal solid infill may too, where the group's top layer lays solid infill over all of the lower layers'
+#: (k solid layers become one k layers tall: the same solid thickness; a top surface or bridge never is)
+SOLID = "solid_infill"
+#: solid infill of a lower layer left uncovered by the top layer's, mm² (line ends and bead corners), at most
+SOLID_UNCOVERED_AREA = 0.5
+#: with the rest of the part planned at d_max (holeopt.layers rest="max"), a group's slices may differ outside
+#: the zones by bands at most this wide, mm, whatever the holes' own cusp threshold (AnalyzeOptions.cusp's default)
+REST_SLICE_TOL = 0.1
 #: without a cusp threshold, a group's slices may differ outside the zones by bands at most this wide, mm
 #: (a vertical wall: 0; a wall 85° steep over three 0.07 mm layers: 0.018)
 SAME_SLICE_TOL = 0.01
@@ -177,13 +186,15 @@ def combined_group(group: list[LayerPaths], zone: BaseGeometry) -> list[LayerPat
     the zone print on every layer, the rest with the group's top layer."""
     top = group[-1]
     tall = float(top.z_top - group[0].z_top + group[0].height)
+    if not _solid_covered(group, zone):
+        return None
     out = []
     for lay in group:
         kept = []
         for path, where in zip(lay.paths, _where(lay.paths, zone)):
             if where == _IN:
                 kept.append(path)
-            elif path.kind not in COMBINABLE:
+            elif path.kind not in COMBINABLE and path.kind != SOLID:
                 return None
             elif where == _OUT:
                 if lay is top:
@@ -196,6 +207,26 @@ def combined_group(group: list[LayerPaths], zone: BaseGeometry) -> list[LayerPat
                         kept.append(replace(piece, height=tall))
         out.append(replace(lay, paths=kept))
     return out
+
+
+def _solid_area(paths: list[Path], zone: BaseGeometry) -> BaseGeometry:
+    """The area the SOLID paths lay outside `zone` (each line as wide as its bead)."""
+    solid = [p for p in paths if p.kind == SOLID]
+    if not solid:
+        return shapely.Polygon()
+    lines, _ = _lines(solid)
+    beads = shapely.buffer(lines, np.array([p.width / 2.0 for p in solid]), cap_style="flat", quad_segs=2)
+    return shapely.difference(shapely.union_all(beads), zone)
+
+
+def _solid_covered(group: list[LayerPaths], zone: BaseGeometry) -> bool:
+    """Whether the top layer's solid infill covers each lower layer's (outside `zone`, but for
+    SOLID_UNCOVERED_AREA), so that printing only the top's, k layers tall, leaves nothing solid out."""
+    lower = [_solid_area(lay.paths, zone) for lay in group[:-1]]
+    if all(a.is_empty for a in lower):
+        return True
+    top = shapely.buffer(_solid_area(group[-1].paths, zone), 0.1, quad_segs=2)  # a line's shift between layers
+    return all(shapely.difference(a, top).area <= SOLID_UNCOVERED_AREA for a in lower)
 
 
 #: a path crossing a zone's edge is cut at its segments' ends after cutting them this short, mm

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcodegen.combine import SAME_SLICE_TOL, combine_layers, hole_zones, plan_groups
+from gcodegen.combine import REST_SLICE_TOL, SAME_SLICE_TOL, combine_layers, hole_zones, plan_groups
 from gcodegen.estimate import estimate_gcode
 from gcodegen.gcode.limits import limits_from_profile
 from gcodegen.parallel import resolve_jobs
@@ -183,7 +183,11 @@ def combine_plan(outlines: list, table: LayerTable, profile: Profile):
     else:
         zones = hole_zones(report.hole_points, report.hole_ranges,
                            band=int(profile.print.perimeters) * float(profile.print.extrusion_width))
-    tol = float(report.cusp) if report is not None and np.isfinite(report.cusp) else SAME_SLICE_TOL
+    tol = SAME_SLICE_TOL
+    if report is not None and np.isfinite(report.cusp):
+        # away from the holes the cusp rule binds only with rest="cusp"; with "max" that part is printed at
+        # d_max elsewhere, and a group's slices may differ there as much as the default threshold allows
+        tol = float(report.cusp) if report.rest == "cusp" else max(float(report.cusp), REST_SLICE_TOL)
     return plan_groups(outlines, table.tops, table.heights, zones, float(profile.printer.max_layer_height), setting, tol)
 
 

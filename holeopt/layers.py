@@ -103,6 +103,7 @@ class LayerReport:
         hole_points: per hole, (M, 2) XY of its wall's vertices (valid facets, oriented frame, mm): with
             `hole_ranges`, where each hole's walls are (gcodegen.combine keeps the layers whole there).
         cusp: the cusp height threshold δ the table was planned with, mm.
+        rest: how the part away from the holes was planned: "max" (at d_max, whatever its slopes) or "cusp".
     """
 
     misaligned: tuple = ()
@@ -112,6 +113,7 @@ class LayerReport:
     first_layer_height: float = float("nan")
     hole_points: tuple = ()
     cusp: float = float("nan")
+    rest: str = "max"
 
 
 @dataclass(frozen=True, eq=False)
@@ -583,6 +585,7 @@ def hole_aware_layers(
         first_layer_height=float(first),
         hole_points=tuple(points),
         cusp=cusp,
+        rest=rest,
     )
     return LayerTable.from_tops(tops, report), report.misaligned
 

@@ -200,7 +200,7 @@ def test_the_option_off_prints_every_layer_whole(block):
     assert min(outer) > 11.0  # every layer prints the outer wall
 
 
-def test_a_layer_with_skin_outside_the_hole_is_not_combined():
+def test_a_layer_with_skin_outside_the_hole_is_combined_only_under_solid_infill():
     square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
     import shapely
 
@@ -211,7 +211,17 @@ def test_a_layer_with_skin_outside_the_hole_is_not_combined():
     assert combined_group([layer(1, [loop]), layer(2, [loop, skin]), layer(3, [loop])], zone) is None
     group = combined_group([layer(1, [loop]), layer(2, [loop]), layer(3, [loop])], zone)
     assert [len(g.paths) for g in group] == [0, 0, 1] and group[2].paths[0].height == pytest.approx(0.21)
-    assert "solid_infill" not in COMBINABLE
+    # internal solid infill is combined where the top layer lays solid infill over the lower layers' ...
+    lines = [Path("solid_infill", np.array([[1.0, y], [9.0, y]]), False, 0.45) for y in np.arange(1.0, 9.1, 0.45)]
+    group = combined_group([layer(1, [loop, skin]), layer(2, [loop, skin]), layer(3, [loop] + lines)], zone)
+    assert group is not None and [len(g.paths) for g in group][:2] == [0, 0]
+    far = [p for p in group[2].paths if p.kind == "solid_infill" and not zone.intersects(shapely.LineString(p.points))]
+    assert len(far) >= 8 and all(p.height == pytest.approx(0.21) for p in far)
+    # ... not where the top layer is sparse there, nor for a top surface
+    sparse = Path("internal_infill", np.array([[1.0, 1.0], [9.0, 9.0]]), False, 0.45)
+    assert combined_group([layer(1, [loop, skin]), layer(2, [loop]), layer(3, [loop, sparse])], zone) is None
+    top = Path("top_solid_infill", np.array([[1.0, 1.0], [9.0, 1.0]]), False, 0.45)
+    assert combined_group([layer(1, [loop, top]), layer(2, [loop]), layer(3, [loop] + lines)], zone) is None
 
 
 def test_a_loop_crossing_the_zone_is_cut_at_its_edge():
