@@ -170,6 +170,7 @@ SCHEMA: dict[str, dict[str, tuple[str, Any, Any]]] = {
         "top_bottom_pattern": ("str", "monotonic", None),
         "narrow_solid_fill": ("str", "lines", None),
         "combine_every_layers": ("int", 0, Range(0, 100)),
+        "hole_cusp_height": ("float", 0.03, Range(0.001, 1.0, "mm")),
         "seam": ("str", "aligned", None),
         "seam_gap": ("float", 15.0, "0..100"),
         "extrusion_width": ("float", 0.45, Range(0.05, 6.0, "mm")),

@@ -119,7 +119,9 @@ def add_analysis_options(parser: argparse.ArgumentParser, layers_from: str = "pr
                "PrusaSlicer's min_layer_height" if ps else None)
     layer_flag(parser, "--max-layer", "max_layer_height", "maximum layer height, mm",
                "PrusaSlicer's layer_height, at most its max_layer_height" if ps else None)
-    parser.add_argument("--cusp", type=float, default=A.cusp, help="cusp height threshold in holes, mm (default %(default)s)")
+    parser.add_argument("--cusp", type=float, default=None,
+                        help="cusp height threshold in holes, mm (default: the profile's print.hole_cusp_height, 0.03 as "
+                             f"shipped; the paper's {A.cusp:g} without a profile)")
     layer_flag(parser, "--first-layer", "first_layer_height", "first layer height, mm",
                "PrusaSlicer's first_layer_height" if ps else None, metavar="H")
     parser.add_argument("--rest", choices=("max", "cusp"), default=A.rest,
@@ -177,8 +179,9 @@ def analyze_options_from(args) -> AnalyzeOptions:
     """AnalyzeOptions from resolved analysis flags (--min-layer and --max-layer set: see `analysis_options_for`)."""
     from holeopt.analyze import AnalyzeOptions
 
+    cusp = A.cusp if getattr(args, "cusp", None) is None else args.cusp
     for name in ("sigma1", "layer_thickness", "cusp"):
-        value = getattr(args, name)
+        value = cusp if name == "cusp" else getattr(args, name)
         if not (value > 0 and math.isfinite(value)) or (name == "sigma1" and value > 1):
             raise UserError(f"--{name.replace('_', '-')} {value}: must be " + ("in (0, 1]" if name == "sigma1" else "positive"))
     check_layer_flags(args)
@@ -188,7 +191,7 @@ def analyze_options_from(args) -> AnalyzeOptions:
     policy, fixed = parse_orient(getattr(args, "orient", "auto"))
     return AnalyzeOptions(
         requirements=args.requirements, search=args.search, objective=args.objective, sigma1=args.sigma1,
-        layer_thickness=args.layer_thickness, d_min=d_min, d_max=d_max, cusp=args.cusp,
+        layer_thickness=args.layer_thickness, d_min=d_min, d_max=d_max, cusp=cusp,
         first_layer=args.first_layer, rest=args.rest, seed=args.seed, orientation=fixed, policy=policy,
     )
 
@@ -292,6 +295,8 @@ def analysis_options_for(args, profile, d_max_default: float | None = None):
         resolved.max_layer = top if d_max_default is None else min(max(float(d_max_default), resolved.min_layer), top)
     if resolved.first_layer is None:
         resolved.first_layer = float(p.first_layer_height)
+    if getattr(resolved, "cusp", None) is None:
+        resolved.cusp = float(profile.print.hole_cusp_height)
     return replace(analyze_options_from(resolved), placement=placement_params(profile))
 
 
