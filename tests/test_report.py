@@ -107,7 +107,8 @@ def test_report_writes_page_figures_and_numbers(report_dir, doc):
         assert len(c["holes"]) == 4 and all(h["d_fit"] is not None for h in c["holes"])
     assert sum(h["most_important"] for h in doc["holes"]) == 1
     # the hole-adaptive run keeps each hole's cusp within the threshold
-    assert opt_a["max_cusp_holes"] <= doc["options"]["cusp"] + 1e-9
+    # every hole layer keeps its cusp under δ, but a layer at the minimum height (d_min · |n_z| > δ where δ < d_min)
+    assert opt_a["max_cusp_holes"] <= max(doc["options"]["cusp"], doc["options"]["d_min"]) + 1e-9
 
 
 def test_per_hole_fidelity_against_both_baselines(report_dir, doc):

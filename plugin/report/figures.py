@@ -23,6 +23,12 @@ GRID_BUDGET = 1.5e8  # facets × grid points of the WVE landscape
 CASE_COLOURS = ("#7f7f7f", "#1f77b4", "#d62728")  # original/uniform, optimal/uniform, optimal/adaptive
 
 
+def _threshold_label(threshold: float, d_min: float) -> str:
+    """The legend of the cusp threshold line: below the minimum layer height, layers at it may exceed it."""
+    note = f" (layers at the {d_min:g} mm minimum may exceed it)" if threshold < d_min else ""
+    return f"threshold δmax = {threshold} mm{note}"
+
+
 def _mpl():
     """matplotlib's Figure and Agg canvas, or a UserError saying how to install it."""
     try:
@@ -284,7 +290,7 @@ def figure_cusp(analysis, cases) -> bytes:
     for case, colour, style in zip(cases, CASE_COLOURS, (":", "--", "-")):
         ax1.plot(case.table.tops, case.cusp_all, color=colour, ls=style, lw=1.2, marker=".", ms=3,
                  label=f"{case.label} (max {float(np.max(case.cusp_all, initial=0.0)):.3f} mm)")
-    ax1.axhline(threshold, color="black", ls="-.", lw=1, label=f"threshold δmax = {threshold} mm")
+    ax1.axhline(threshold, color="black", ls="-.", lw=1, label=_threshold_label(threshold, analysis.options.d_min))
     ax1.set_ylabel("max cusp height (mm)")
     ax1.set_xlabel("layer top z (mm)")
     ax1.set_title("(a) all facets, three slicing results", fontsize=10)
@@ -297,7 +303,7 @@ def figure_cusp(analysis, cases) -> bytes:
         if ok.any():
             ax2.plot(adaptive.table.tops[ok], row[ok], color=colours[i], lw=1.2, marker="o", ms=3,
                      label=f"{hole_label(h)} (max {float(row[ok].max()):.3f} mm)")
-    ax2.axhline(threshold, color="black", ls="-.", lw=1, label=f"threshold δmax = {threshold} mm")
+    ax2.axhline(threshold, color="black", ls="-.", lw=1, label=_threshold_label(threshold, analysis.options.d_min))
     ax2.set_ylim(bottom=0, top=max(threshold * 1.3, float(np.nanmax(adaptive.cusp_holes, initial=0.0)) * 1.1 if len(holes) else threshold * 1.3))
     ax2.set_xlim(ax1.get_xlim())
     ax2.set_ylabel("max cusp height (mm)")
