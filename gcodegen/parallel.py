@@ -9,7 +9,8 @@ Workers never outlive the command: on Linux each asks the kernel for SIGKILL whe
 (prctl PR_SET_PDEATHSIG, so a SIGKILL or SIGTERM of the parent takes them along), and exits at once if
 the parent is already gone (the race between fork and prctl). They ignore SIGINT: Ctrl-C reaches the
 whole foreground process group, and only the parent should answer it (one line, no tracebacks from
-every worker); the parent then kills them.
+every worker); the parent then kills them. SIGINT is blocked while the workers are forked, so a Ctrl-C
+that lands between a worker's fork and its initializer waits, and the worker discards it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -76,14 +78,19 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
     _SHARED = (func, shared)
     finished = False
     try:
-        yield from pool.map(_run_chunk, chunks)
+        with _sigint_blocked():  # the pool forks its workers on the first submit
+            futures = [pool.submit(_run_chunk, chunk) for chunk in chunks]
+        for future in futures:  # not pool.map: on an early exit it cancels the chunks (see below)
+            yield future.result()
         finished = True
     except BrokenProcessPool:
         raise UserError("a worker process died (out of memory?); try STL2GCODE_JOBS=1") from None
     finally:
         if not finished:  # an error, Ctrl-C or a consumer that stopped early: running chunks are not waited for
-            _kill_workers(pool)
-        pool.shutdown(wait=True, cancel_futures=True)  # on an error: no more chunks started
+            _kill_workers(pool)  # the pool sees it broken and fails the chunks not done; none start again
+        # nothing cancelled: a cancelled chunk that the broken pool then fails, or that a worker finished
+        # before the kill, crashes the pool's manager thread (InvalidStateError), which can hang the exit
+        pool.shutdown(wait=True)
         _SHARED = None
 
 
@@ -103,9 +110,22 @@ def _fork_pool(jobs: int) -> ProcessPoolExecutor | None:
 PR_SET_PDEATHSIG = 1
 
 
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT held back from this thread (and from processes forked meanwhile) inside the block; a
+    Ctrl-C that arrives meanwhile is delivered when it ends."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _worker_init(parent_pid: int) -> None:
-    """In each forked worker: die with the parent, leave Ctrl-C to the parent."""
+    """In each forked worker: die with the parent, leave Ctrl-C to the parent (a Ctrl-C held back
+    since the fork is discarded once SIGINT is ignored)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)

@@ -72,3 +72,44 @@ def test_without_process_pools_the_work_runs_here(monkeypatch):
     results = list(imap_chunks(_squares, data, layer_chunks(len(data)), 2))
     assert [v for values, _ in results for v in values] == [i * i for i in data]
     assert {pid for _, pid in results} == {os.getpid()}
+
+
+_POOLS_FOREVER = r'''
+import sys, time
+from gcodegen.parallel import imap_chunks
+def chunk(shared, lo, hi):
+    time.sleep(0.01)
+    return lo
+try:
+    while True:  # pools start and end all the time: a Ctrl-C lands at every stage of a pool's life
+        list(imap_chunks(chunk, None, [(i, i + 1) for i in range(8)], 2))
+except KeyboardInterrupt:
+    print("interrupted", file=sys.stderr)
+    sys.exit(130)
+'''
+
+
+def test_ctrl_c_at_any_moment_of_a_pools_life_is_quiet_and_ends_the_program():
+    """A Ctrl-C while workers are forked, working or being killed: the program ends at once with its own
+    message, no worker's traceback and no hang (workers forked before they ignore SIGINT; the pool's
+    manager thread crashing on cancelled chunks)."""
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    delays = random.Random(7)
+    for _ in range(12):
+        proc = subprocess.Popen([sys.executable, "-c", _POOLS_FOREVER], stderr=subprocess.PIPE, text=True,
+                                cwd=Path(__file__).resolve().parents[1], start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        time.sleep(0.5 + 0.4 * delays.random())
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole foreground group
+        try:
+            _, err = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail("the program hung after Ctrl-C")
+        assert (proc.returncode, err.strip().splitlines()) == (130, ["interrupted"])
