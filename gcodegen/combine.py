@@ -13,13 +13,20 @@ horizontal hole's sides):
   extrudes k× per mm and writes ``;HEIGHT:``; the twin models the bead from the group's top down).
 
 This is PrusaSlicer's `infill_every_layers` / Cura's `infill_sparse_thickness`, for everything that is not a
-hole's wall. A group is combined only where it is safe: never on the first layer; the group's layers are
-together no thicker than printer.max_layer_height and at least one hole's zone meets them; the k slices are the same outside the zones but for
-bands no wider than the cusp threshold δ (a vertical wall; a sloped wall where the cusp rule allows k·h, see
-`plan_groups`; a stepped one brings skins or overhangs, refused below); and outside the zones the k layers
-hold only `COMBINABLE` paths and internal solid infill that the top layer's covers (no top or bottom
-surfaces, bridges, overhangs, support, skirt). Groups are taken from the bottom of
-a run; where one is refused, the next starts one layer higher.
+hole's wall. Groups are taken from the bottom of a run of thin layers, never on the first layer, where the
+group's layers are together no thicker than printer.max_layer_height and at least one hole's zone meets them.
+What must print on every layer joins the group's zone, grown by `CombinePlan.grow` (the perimeters' band
+and one bead more, so that no tall bead stands on a lower layer's wall):
+
+- where the k slices differ by bands wider than the cusp threshold δ (a sloped or stepped wall: a tall bead
+  there would stand over air or over a lower layer's wall; a slope whose slices move by at most δ across the
+  group keeps its cusp ≤ δ and is combined, see `plan_groups`);
+- where a layer holds a path that is not `COMBINABLE`: top and bottom surfaces, bridges, overhangs, support;
+- where a lower layer's internal solid infill is not under the top layer's (k solid layers become one k
+  layers tall where the top layer is solid there too).
+
+So a group is combined in the part's core, away from its holes and its changes of section, and the rest
+of each layer prints as planned.
 
 `print.combine_every_layers` (profiles/README.md): 1 = off (the old G-code, byte for byte), 0 = as many
 layers as fit printer.max_layer_height (0.07 mm → 3 on the MK3S's 0.25), n ≥ 2 = at most n.
@@ -59,24 +66,28 @@ class CombinePlan:
 
     candidates: {first layer index: (k, zone)} — layers first .. first + k − 1 add up to at most the thickest layer and a hole's
         zone (shapely geometry, oriented frame) meets them. Candidates overlap; `combine_layers` takes them
-        from the bottom, asking `start` (whether the slices agree outside the zone) only of those it reaches.
+        from the bottom, asking `start` (the zone with the slices' differences) only of those it reaches.
     outlines: the L slices; slope_tol: see `plan_groups`.
+    grow: mm, how far the zone reaches beyond what must print on every layer (a path's bead, a slice's change).
     """
 
     candidates: dict
     outlines: list = ()
     slope_tol: float = 0.0
+    grow: float = 0.0
 
     @property
     def empty(self) -> bool:
         return not self.candidates
 
     def start(self, first: int) -> tuple[int, BaseGeometry] | None:
-        """(k, zone) of a group starting at layer `first` whose slices agree outside its zone, else None."""
+        """(k, zone) of a group starting at layer `first`: the holes' zone and where its slices differ
+        (`changed_outside`, grown by `grow`); None where no group starts there."""
         if first not in self.candidates:
             return None
         k, zone = self.candidates[first]
-        return (k, zone) if _same_outside(self.outlines[first : first + k], zone, self.slope_tol) else None
+        changed = changed_outside(self.outlines[first : first + k], zone, self.slope_tol)
+        return k, (zone if changed.is_empty else shapely.union(zone, shapely.buffer(changed, self.grow, quad_segs=4)))
 
 
 def group_size(heights, max_layer_height: float, setting: int) -> int:
@@ -106,9 +117,9 @@ def hole_zones(hole_points, hole_ranges, band: float) -> list[tuple[BaseGeometry
 
 
 def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: list, max_layer_height: float,
-                setting: int, slope_tol: float = SAME_SLICE_TOL) -> CombinePlan:
-    """The groups that may be combined (see `CombinePlan`), from the slices (L geometries), the layer table
-    (tops, heights: (L,), mm) and the holes' zones (`hole_zones`); the slices are compared when
+                setting: int, slope_tol: float = SAME_SLICE_TOL, grow: float = 0.0) -> CombinePlan:
+    """The groups that may be combined (see `CombinePlan`, `grow` mm), from the slices (L geometries), the
+    layer table (tops, heights: (L,), mm) and the holes' zones (`hole_zones`); the slices are compared when
     `combine_layers` reaches a candidate.
 
     slope_tol: the widest band, mm, by which a group's slices may differ outside the zones. Given the cusp
@@ -131,19 +142,21 @@ def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: li
         if not near:
             continue
         candidates[first] = (k, shapely.union_all(near))
-    return CombinePlan(candidates, list(outlines), float(slope_tol))
+    return CombinePlan(candidates, list(outlines), float(slope_tol), float(grow))
 
 
-def _same_outside(slices: list, zone: BaseGeometry, tol: float) -> bool:
-    """Whether the slices agree outside `zone` but for bands narrower than `tol` mm."""
+def changed_outside(slices: list, zone: BaseGeometry, tol: float) -> BaseGeometry:
+    """Where, outside `zone`, a lower slice differs from the top one (the last) by a band wider than
+    `tol` mm (narrower slivers are dropped); empty where they agree."""
     top = slices[-1]
+    changed = []
     for other in slices[:-1]:
         if shapely.equals_exact(other, top, 1e-9):  # vertical walls cut at two heights: the same points
             continue
         diff = shapely.difference(shapely.symmetric_difference(other, top), zone)
-        if not diff.is_empty and not shapely.buffer(diff, -tol / 2.0).is_empty:
-            return False
-    return True
+        if not diff.is_empty:
+            changed.append(shapely.buffer(shapely.buffer(diff, -tol / 2.0), tol / 2.0))
+    return shapely.union_all(changed) if changed else shapely.Polygon()
 
 
 def combine_layers(layers: Iterable[LayerPaths], plan: CombinePlan) -> Iterator[LayerPaths]:
@@ -169,7 +182,7 @@ def combine_layers(layers: Iterable[LayerPaths], plan: CombinePlan) -> Iterator[
         if start is not None:
             k, zone = start
             if fill(k) and all(held[j].index == first + j for j in range(k)):
-                group = combined_group([held[j] for j in range(k)], zone)
+                group = combined_group([held[j] for j in range(k)], zone, plan.grow)
                 if group is not None:
                     for _ in range(k):
                         held.popleft()
@@ -178,55 +191,63 @@ def combine_layers(layers: Iterable[LayerPaths], plan: CombinePlan) -> Iterator[
         yield held.popleft()
 
 
-def combined_group(group: list[LayerPaths], zone: BaseGeometry) -> list[LayerPaths] | None:
+def combined_group(group: list[LayerPaths], zone: BaseGeometry, grow: float = 0.0) -> list[LayerPaths] | None:
     """The k layers of `group` with what lies outside `zone` printed once, on the top layer, k layers tall;
-    None when a layer holds outside the zone a path that must not be combined (not in COMBINABLE).
+    None when nothing would be (all of it must print on every layer).
 
-    A COMBINABLE path that crosses the zone's edge is cut there (at SPLIT_STEP resolution): its pieces in
-    the zone print on every layer, the rest with the group's top layer."""
+    What must print on every layer joins the zone, grown by `grow` mm (`must_print_every_layer`). A
+    COMBINABLE path that crosses the zone's edge is cut there (at SPLIT_STEP resolution): its pieces in the
+    zone print on every layer, the rest with the group's top layer."""
     top = group[-1]
     tall = float(top.z_top - group[0].z_top + group[0].height)
-    if not _solid_covered(group, zone):
-        return None
-    out = []
+    must = must_print_every_layer(group, zone)
+    if not must.is_empty:
+        zone = shapely.union(zone, shapely.buffer(must, grow, quad_segs=4))
+    out, combined = [], False
     for lay in group:
         kept = []
         for path, where in zip(lay.paths, _where(lay.paths, zone)):
-            if where == _IN:
+            if where == _IN or (path.kind not in COMBINABLE and path.kind != SOLID):
                 kept.append(path)
-            elif path.kind not in COMBINABLE and path.kind != SOLID:
-                return None
             elif where == _OUT:
                 if lay is top:
                     kept.append(replace(path, height=tall))
+                combined = True
             else:
                 for piece, near in split_at_zone(path, zone):
                     if near:
                         kept.append(piece)
                     elif lay is top:
                         kept.append(replace(piece, height=tall))
+                        combined = True
         out.append(replace(lay, paths=kept))
-    return out
+    return out if combined else None
 
 
-def _solid_area(paths: list[Path], zone: BaseGeometry) -> BaseGeometry:
-    """The area the SOLID paths lay outside `zone` (each line as wide as its bead)."""
-    solid = [p for p in paths if p.kind == SOLID]
-    if not solid:
+def _bead_area(paths: list[Path], zone: BaseGeometry) -> BaseGeometry:
+    """The area the `paths` lay outside `zone` (each line as wide as its bead)."""
+    if not paths:
         return shapely.Polygon()
-    lines, _ = _lines(solid)
-    beads = shapely.buffer(lines, np.array([p.width / 2.0 for p in solid]), cap_style="flat", quad_segs=2)
+    lines, _ = _lines(paths)
+    beads = shapely.buffer(lines, np.array([p.width / 2.0 for p in paths]), cap_style="flat", quad_segs=2)
     return shapely.difference(shapely.union_all(beads), zone)
 
 
-def _solid_covered(group: list[LayerPaths], zone: BaseGeometry) -> bool:
-    """Whether the top layer's solid infill covers each lower layer's (outside `zone`, but for
-    SOLID_UNCOVERED_AREA), so that printing only the top's, k layers tall, leaves nothing solid out."""
-    lower = [_solid_area(lay.paths, zone) for lay in group[:-1]]
-    if all(a.is_empty for a in lower):
-        return True
-    top = shapely.buffer(_solid_area(group[-1].paths, zone), 0.1, quad_segs=2)  # a line's shift between layers
-    return all(shapely.difference(a, top).area <= SOLID_UNCOVERED_AREA for a in lower)
+def must_print_every_layer(group: list[LayerPaths], zone: BaseGeometry) -> BaseGeometry:
+    """Where, outside `zone`, the group's layers must print as planned: the beads of paths that are not
+    COMBINABLE (any layer's), and a lower layer's solid infill that the top layer's does not cover (but
+    for pieces under SOLID_UNCOVERED_AREA mm²: line ends and bead corners)."""
+    fixed = [p for lay in group for p in lay.paths if p.kind not in COMBINABLE and p.kind != SOLID]
+    areas = [_bead_area(fixed, zone)]
+    lower = [_bead_area([p for p in lay.paths if p.kind == SOLID], zone) for lay in group[:-1]]
+    if any(not a.is_empty for a in lower):
+        top_solid = _bead_area([p for p in group[-1].paths if p.kind == SOLID], zone)
+        top_solid = shapely.buffer(top_solid, 0.1, quad_segs=2)  # a line's shift between layers
+        for a in lower:
+            uncovered = shapely.get_parts(shapely.difference(a, top_solid))
+            areas.extend(uncovered[shapely.area(uncovered) > SOLID_UNCOVERED_AREA])
+    areas = [a for a in areas if not a.is_empty]
+    return shapely.union_all(areas) if areas else shapely.Polygon()
 
 
 #: a path crossing a zone's edge is cut at its segments' ends after cutting them this short, mm

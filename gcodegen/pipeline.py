@@ -178,17 +178,18 @@ def combine_plan(outlines: list, table: LayerTable, profile: Profile):
     the slices, the table (its report's hole walls: none for a uniform table) and print.combine_every_layers."""
     report = table.report
     setting = int(profile.print.combine_every_layers)
+    band = int(profile.print.perimeters) * float(profile.print.extrusion_width)
     if report is None or setting == 1:
         zones = []
     else:
-        zones = hole_zones(report.hole_points, report.hole_ranges,
-                           band=int(profile.print.perimeters) * float(profile.print.extrusion_width))
+        zones = hole_zones(report.hole_points, report.hole_ranges, band=band)
     tol = SAME_SLICE_TOL
     if report is not None and np.isfinite(report.cusp):
         # away from the holes the cusp rule binds only with rest="cusp"; with "max" that part is printed at
         # d_max elsewhere, and a group's slices may differ there as much as the default threshold allows
         tol = float(report.cusp) if report.rest == "cusp" else max(float(report.cusp), REST_SLICE_TOL)
-    return plan_groups(outlines, table.tops, table.heights, zones, float(profile.printer.max_layer_height), setting, tol)
+    return plan_groups(outlines, table.tops, table.heights, zones, float(profile.printer.max_layer_height), setting, tol,
+                       grow=band + float(profile.print.extrusion_width))
 
 
 def without_empty_top(layers: Iterable) -> Iterator:

@@ -6,6 +6,7 @@ The parts are CSG blocks (manifold3d) with one vertical Ø5 hole through them, p
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -179,17 +180,27 @@ def test_the_twin_fills_a_tall_bead_down_through_the_layers_it_stands_for(block,
     assert on.filament_mm == pytest.approx(off.filament_mm, rel=0.02)  # the same material, laid in fewer beads
 
 
-def test_a_sloped_outer_wall_is_not_combined(cone):
+def test_a_sloped_outer_wall_prints_every_layer_and_the_core_is_combined(cone):
+    """The 45° wall's slices move 0.21 mm across a group: its perimeters print on every layer, as planned,
+    and only the core inside them is combined (no tall bead within the perimeters' band of the group's
+    top slice, where it would stand on a lower layer's wall)."""
     on, _ = _slice(cone)
     off, _ = _slice(cone, "print.combine_every_layers=1")
-    layers = _layers(on.text)
     centre = _centre(on)
-    for lay in layers:
+    tall_layers = 0
+    for lay in _layers(on.text):
         m = lay["moves"]
         thick = m[:, 5] > lay["h"] + 1e-6
-        r = np.hypot(*(0.5 * (m[:, 0:2] + m[:, 2:4]) - centre).T)
-        assert not np.any(thick & (r > 7.0))  # the 45° wall: no tall bead on it
-    assert on.estimated_time_s <= off.estimated_time_s + 1.0
+        if not thick.any():
+            continue
+        tall_layers += 1
+        wall_r = 12.0 - lay["z"]  # the frustum's radius at the group's top
+        reach = np.maximum(np.hypot(*(m[thick, 0:2] - centre).T), np.hypot(*(m[thick, 2:4] - centre).T))
+        assert reach.max() <= wall_r - 2 * 0.45, f"z {lay['z']}: a tall bead at r {reach.max():.2f} on the wall"
+        # the wall itself prints on every layer of the group
+        assert np.hypot(*(m[~thick, 2:4] - centre).T).max() > wall_r - 0.45
+    assert tall_layers >= 10
+    assert on.estimated_time_s < off.estimated_time_s
 
 
 def test_the_option_off_prints_every_layer_whole(block):
@@ -200,28 +211,44 @@ def test_the_option_off_prints_every_layer_whole(block):
     assert min(outer) > 11.0  # every layer prints the outer wall
 
 
-def test_a_layer_with_skin_outside_the_hole_is_combined_only_under_solid_infill():
-    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+def test_what_must_print_every_layer_joins_the_zone_and_the_rest_is_combined():
+    """A lower layer's skin that the top layer does not cover, or a top surface, prints as planned, and the
+    walls within `grow` of it on every layer; internal solid infill under the top layer's is combined."""
     import shapely
 
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
     zone = shapely.Point(5.0, 5.0).buffer(2.0)
+    grow = 3 * 0.45  # as the pipeline: two perimeters and a bead
     loop = Path("external_perimeter", square, True, 0.45)
     skin = Path("solid_infill", np.array([[1.0, 1.0], [9.0, 1.0]]), False, 0.45)
     layer = lambda i, paths: LayerPaths(i, 0.2 + 0.07 * i, 0.07, paths)  # noqa: E731
-    assert combined_group([layer(1, [loop]), layer(2, [loop, skin]), layer(3, [loop])], zone) is None
-    group = combined_group([layer(1, [loop]), layer(2, [loop]), layer(3, [loop])], zone)
+    group = combined_group([layer(1, [loop]), layer(2, [loop]), layer(3, [loop])], zone, grow)
     assert [len(g.paths) for g in group] == [0, 0, 1] and group[2].paths[0].height == pytest.approx(0.21)
-    # internal solid infill is combined where the top layer lays solid infill over the lower layers' ...
+
+    reach = 0.45 / 2 + grow  # from the skin's line (y = 1, the loop's sides 1 mm away): the loop's bottom
+    side = 1.0 + math.sqrt(reach**2 - 1.0)  # edge, and its sides up to y ≈ 2.2
+    for top in (Path("internal_infill", np.array([[1.0, 1.0], [9.0, 9.0]]), False, 0.45),
+                Path("top_solid_infill", np.array([[1.0, 1.0], [9.0, 1.0]]), False, 0.45)):
+        lower = skin if top.kind == "internal_infill" else top
+        group = combined_group([layer(1, [loop, lower]), layer(2, [loop]), layer(3, [loop, top])], zone, grow)
+        assert group is not None and lower in group[0].paths
+        for lay in group:
+            for path in lay.paths:
+                y = np.asarray(path.points)[:, 1]
+                if path.height is not None and path.height > 0.07 + 1e-9:  # combined: clear of the skin
+                    assert lay is group[2] and y.min() >= side - 0.2 - 1e-9
+                elif path.kind == "external_perimeter":  # printed on every layer: beside the skin
+                    assert y.max() <= side + 0.2 + 1e-9
+        assert any(p.height == pytest.approx(0.21) for p in group[2].paths)
+
+    # internal solid infill is combined where the top layer lays solid infill over the lower layers'
     lines = [Path("solid_infill", np.array([[1.0, y], [9.0, y]]), False, 0.45) for y in np.arange(1.0, 9.1, 0.45)]
-    group = combined_group([layer(1, [loop, skin]), layer(2, [loop, skin]), layer(3, [loop] + lines)], zone)
+    group = combined_group([layer(1, [loop, skin]), layer(2, [loop, skin]), layer(3, [loop] + lines)], zone, grow)
     assert group is not None and [len(g.paths) for g in group][:2] == [0, 0]
     far = [p for p in group[2].paths if p.kind == "solid_infill" and not zone.intersects(shapely.LineString(p.points))]
     assert len(far) >= 8 and all(p.height == pytest.approx(0.21) for p in far)
-    # ... not where the top layer is sparse there, nor for a top surface
-    sparse = Path("internal_infill", np.array([[1.0, 1.0], [9.0, 9.0]]), False, 0.45)
-    assert combined_group([layer(1, [loop, skin]), layer(2, [loop]), layer(3, [loop, sparse])], zone) is None
-    top = Path("top_solid_infill", np.array([[1.0, 1.0], [9.0, 1.0]]), False, 0.45)
-    assert combined_group([layer(1, [loop, top]), layer(2, [loop]), layer(3, [loop] + lines)], zone) is None
+    # and a group whose every path must print as planned is not a group
+    assert combined_group([layer(1, [top]), layer(2, []), layer(3, [top])], zone, grow) is None
 
 
 def test_a_loop_crossing_the_zone_is_cut_at_its_edge():
