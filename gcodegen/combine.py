@@ -302,9 +302,13 @@ def split_at_zone(path: Path, zone: BaseGeometry) -> list[tuple[Path, bool]]:
     dense_w = None if widths is None else widths[base] + (widths[np.minimum(base + 1, len(pts) - 1)] - widths[base]) * t
     original = t == 0.0  # the path's own points (the cuts between them are dropped again where no run ends)
     original[-1] = True
+    # a cut segment (≤ SPLIT_STEP) meets the zone where one of its ends or its middle lies in it (a zone's
+    # corner thinner than that between them is missed: a bead's worth, harmless); points are cheap to test
     near = np.zeros(len(dense) - 1, dtype=bool)
-    check = np.repeat(meets, cuts)
-    near[check] = shapely.intersects(shapely.linestrings(np.stack([dense[:-1][check], dense[1:][check]], axis=1)), zone)
+    check = np.flatnonzero(np.repeat(meets, cuts))
+    probes = np.concatenate([dense[check], dense[check + 1], 0.5 * (dense[check] + dense[check + 1])])
+    inside = shapely.contains_xy(zone, probes[:, 0], probes[:, 1]).reshape(3, -1)
+    near[check] = inside.any(axis=0)
     if near.all() or not near.any():
         return [(path, bool(near[0]))]
     if path.closed:  # start at a run's first segment so that no run is cut by the seam
