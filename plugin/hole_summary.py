@@ -51,6 +51,19 @@ def format_printed_holes(rows: list[dict]) -> list[str]:
     for r in rows:
         h = format_layer_range(r["layer_min"], r["layer_max"])
         model = "" if r["ve_model"] is None else f", model {r['ve_model']:.3f} (as shipped {r['ve_model_as_shipped']:.3f}) mm³"
-        out.append(f"    {r['name']}: Ø{r['diameter']:.2f}, tilt {r['tilt_deg']:.0f}°, layers {h} mm, error {r['error']:.3f} mm³, "
-                   f"pin Ø{r['pin_diameter']:.3f}{model}")
+        out.append(f"    {r['name']}: Ø{r['diameter']:.2f}, tilt {r['tilt_deg']:.0f}°, layers {h} mm, error {r['error']:.3f} mm³"
+                   f"{_own_share(r)}, pin Ø{r['pin_diameter']:.3f}{model}")
     return out
+
+
+#: the STL's own error is named in a hole's line when it is at least this share of the measured error (a
+#: hole open on one side, a pocket across it: the model counts only what printing adds)
+OWN_SHARE_SHOWN = 0.25
+
+
+def _own_share(row: dict) -> str:
+    """' (… of it the STL's own shape)' where the faceting floor is a large part of the error, else ''."""
+    floor, error = row.get("floor"), row["error"]
+    if floor is None or error is None or error <= 0 or floor < OWN_SHARE_SHOWN * error:
+        return ""
+    return f" ({min(floor, error):.3f} of it the STL's own shape: printing adds {max(error - floor, 0.0):.3f})"

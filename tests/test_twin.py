@@ -306,3 +306,16 @@ def test_faceting_floor_of_a_polygon_hole_and_of_one_crossing_a_pocket():
     assert faceting_floor(plain, centre, axis, 2 * r, depth, annulus, cuts=100) == pytest.approx(polygon, rel=0.02)
     dense = faceting_floor(pocket, centre, axis, 2 * r, depth, annulus, cuts=100)
     assert dense == pytest.approx(polygon * 0.9 + ring * 1.0, rel=0.03)
+
+
+def test_a_holes_line_names_the_stls_own_share_of_its_error():
+    """A hole open on one side (a 270° arc, as on a Voron cam lock) measures its missing quarter as error in
+    the print and in the STL alike: the summary's line says how much of it printing adds."""
+    from plugin.hole_summary import format_printed_holes
+
+    row = {"name": "H1", "diameter": 6.0, "tilt_deg": 90.0, "layer_min": 0.09, "layer_max": 0.09, "error": 12.38,
+           "sealed": 0.2, "pin_diameter": 5.93, "floor": 11.99, "ve_model": 0.77, "ve_model_as_shipped": 0.63}
+    (line,) = format_printed_holes([row])
+    assert "error 12.380 mm³ (11.990 of it the STL's own shape: printing adds 0.390)" in line
+    (line,) = format_printed_holes([{**row, "floor": 0.2}])  # a round hole: its faceting is a small part
+    assert "STL's own" not in line and "error 12.380 mm³, pin" in line
