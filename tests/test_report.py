@@ -4,6 +4,8 @@ rendered by headless Chromium (all images decoded, no console message, a screens
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import re
@@ -33,13 +35,23 @@ def _args(argv):
 
 
 @pytest.fixture(scope="module")
-def report_dir(tmp_path_factory):
+def report_run(tmp_path_factory):
+    """`stl2gcode report PART.stl -o OUT` through the command's front door: (OUT, what it printed)."""
+    from plugin import cli
+
     base = tmp_path_factory.mktemp("report")
     stl = base / f"{PART}.stl"
     save_part(stl, all_parts()[PART]())
     out = base / "out"
-    assert run_report(_args([str(stl), "-o", str(out)] + FAST)) == 0
-    return out
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(["report", str(stl), "-o", str(out)] + FAST) == 0
+    return out, printed.getvalue()
+
+
+@pytest.fixture(scope="module")
+def report_dir(report_run):
+    return report_run[0]
 
 
 @pytest.fixture(scope="module")
@@ -237,17 +249,12 @@ def test_output_that_is_a_file_is_a_user_error(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-def test_cli_subcommand(tmp_path, capsys):
+def test_cli_subcommand(report_run, tmp_path):
     from plugin import cli
 
-    if "report" not in cli.SUBCOMMANDS:
-        pytest.skip("`report` is not wired into plugin/cli.py yet")
-    stl = tmp_path / "p.stl"
-    save_part(stl, all_parts()["tilted_hole"]())
-    assert cli.main(["report", str(stl), "-o", str(tmp_path / "rep"), "--layer-height", "0.3"]) == 0
-    out = capsys.readouterr().out
-    assert "report.html" in out and "optimal / hole-adaptive" in out
-    assert (tmp_path / "rep" / "report.html").is_file()
+    out_dir, printed = report_run
+    assert "report.html" in printed and "optimal / hole-adaptive" in printed
+    assert (out_dir / "report.html").is_file()
     assert cli.main(["report", str(tmp_path / "missing.stl"), "-o", str(tmp_path / "x")]) == 2
 
 
