@@ -25,12 +25,12 @@ def shared_models() -> list[Path]:
     return sorted(MODELS.glob("*.stl")) if MODELS.is_dir() else []
 
 
-def model_params():
-    """pytest params over ../shared/models, or one skipped param saying why."""
+def model_params(exclude: tuple[str, ...] = ()):
+    """pytest params over ../shared/models (less the stems in `exclude`), or one skipped param saying why."""
     models = shared_models()
     if not models:
         return [pytest.param(None, marks=pytest.mark.skip(reason=f"{MODELS} not found: ../shared is absent"))]
-    return [pytest.param(p, id=p.stem) for p in models]
+    return [pytest.param(p, id=p.stem) for p in models if p.stem not in exclude]
 
 
 def require_program(name: str) -> str:

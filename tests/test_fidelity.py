@@ -45,7 +45,9 @@ def test_seed_like_parts_print_their_holes_better(tmp_path, name):
     assert after["ve_twin"] < before["ve_twin"]
 
 
-@pytest.mark.parametrize("path", model_params())
+# x-end-idler (535 layers, three minutes here) is measured by bench/hole_fidelity.py (BENCHMARKS.md) and
+# sliced as shipped by test_pipeline.test_real_parts_slice
+@pytest.mark.parametrize("path", model_params(exclude=("x-end-idler",)))
 def test_real_parts_print_their_holes_at_least_as_well(path):
     before, after = measured(load_stl(path))
     # all holes weigh the same here; where the STL already stands every hole vertical the two
