@@ -50,6 +50,8 @@ COMBINABLE = ("perimeter", "external_perimeter", "thin_wall", "gap_fill", "inter
 #: internal solid infill may too, where the group's top layer lays solid infill over all of the lower layers'
 #: (k solid layers become one k layers tall: the same solid thickness; a top surface or bridge never is)
 SOLID = "solid_infill"
+#: every kind a group may print once (SOLID only where the top layer's covers the lower layers')
+MAY_COMBINE = COMBINABLE + (SOLID,)
 #: solid infill of a lower layer left uncovered by the top layer's, mm² (line ends and bead corners), at most
 SOLID_UNCOVERED_AREA = 0.5
 #: with the rest of the part planned at d_max (holeopt.layers rest="max"), a group's slices may differ outside
@@ -87,7 +89,7 @@ class CombinePlan:
             return None
         k, zone = self.candidates[first]
         changed = changed_outside(self.outlines[first : first + k], zone, self.slope_tol)
-        return k, (zone if changed.is_empty else shapely.union(zone, shapely.buffer(changed, self.grow, quad_segs=4)))
+        return k, grown_into(zone, changed, self.grow)
 
 
 def group_size(heights, max_layer_height: float, setting: int) -> int:
@@ -145,6 +147,11 @@ def plan_groups(outlines: list, tops: np.ndarray, heights: np.ndarray, zones: li
     return CombinePlan(candidates, list(outlines), float(slope_tol), float(grow))
 
 
+def grown_into(zone: BaseGeometry, region: BaseGeometry, grow: float) -> BaseGeometry:
+    """`zone` with `region` grown by `grow` mm added (`zone` itself where `region` is empty)."""
+    return zone if region.is_empty else shapely.union(zone, shapely.buffer(region, grow, quad_segs=4))
+
+
 def changed_outside(slices: list, zone: BaseGeometry, tol: float) -> BaseGeometry:
     """Where, outside `zone`, a lower slice differs from the top one (the last) by a band wider than
     `tol` mm (narrower slivers are dropped); empty where they agree."""
@@ -200,14 +207,12 @@ def combined_group(group: list[LayerPaths], zone: BaseGeometry, grow: float = 0.
     zone print on every layer, the rest with the group's top layer."""
     top = group[-1]
     tall = float(top.z_top - group[0].z_top + group[0].height)
-    must = must_print_every_layer(group, zone)
-    if not must.is_empty:
-        zone = shapely.union(zone, shapely.buffer(must, grow, quad_segs=4))
+    zone = grown_into(zone, must_print_every_layer(group, zone), grow)
     out, combined = [], False
     for lay in group:
         kept = []
         for path, where in zip(lay.paths, _where(lay.paths, zone)):
-            if where == _IN or (path.kind not in COMBINABLE and path.kind != SOLID):
+            if where == _IN or path.kind not in MAY_COMBINE:
                 kept.append(path)
             elif where == _OUT:
                 if lay is top:
@@ -237,7 +242,7 @@ def must_print_every_layer(group: list[LayerPaths], zone: BaseGeometry) -> BaseG
     """Where, outside `zone`, the group's layers must print as planned: the beads of paths that are not
     COMBINABLE (any layer's), and a lower layer's solid infill that the top layer's does not cover (but
     for pieces under SOLID_UNCOVERED_AREA mm²: line ends and bead corners)."""
-    fixed = [p for lay in group for p in lay.paths if p.kind not in COMBINABLE and p.kind != SOLID]
+    fixed = [p for lay in group for p in lay.paths if p.kind not in MAY_COMBINE]
     areas = [_bead_area(fixed, zone)]
     lower = [_bead_area([p for p in lay.paths if p.kind == SOLID], zone) for lay in group[:-1]]
     if any(not a.is_empty for a in lower):
