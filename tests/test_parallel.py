@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -81,6 +87,7 @@ def chunk(shared, lo, hi):
     time.sleep(0.01)
     return lo
 try:
+    print("ready", flush=True)  # past the imports: a Ctrl-C from now on is the program's to answer
     while True:  # pools start and end all the time: a Ctrl-C lands at every stage of a pool's life
         list(imap_chunks(chunk, None, [(i, i + 1) for i in range(8)], 2))
 except KeyboardInterrupt:
@@ -93,19 +100,13 @@ def test_ctrl_c_at_any_moment_of_a_pools_life_is_quiet_and_ends_the_program():
     """A Ctrl-C while workers are forked, working or being killed: the program ends at once with its own
     message, no worker's traceback and no hang (workers forked before they ignore SIGINT; the pool's
     manager thread crashing on cancelled chunks)."""
-    import random
-    import signal
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
     delays = random.Random(7)
     for _ in range(12):
-        proc = subprocess.Popen([sys.executable, "-c", _POOLS_FOREVER], stderr=subprocess.PIPE, text=True,
-                                cwd=Path(__file__).resolve().parents[1], start_new_session=True,
+        proc = subprocess.Popen([sys.executable, "-c", _POOLS_FOREVER], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, cwd=Path(__file__).resolve().parents[1], start_new_session=True,
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        time.sleep(0.5 + 0.4 * delays.random())
+        assert proc.stdout.readline().strip() == "ready"  # not during the interpreter's start (a loaded machine)
+        time.sleep(0.05 + 0.4 * delays.random())
         os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole foreground group
         try:
             _, err = proc.communicate(timeout=15)
