@@ -907,7 +907,7 @@ def render_body(
             while later layers are still being planned) and not kept.
         profile: effective settings (gcodegen.profile.load_profile).
         bed_offset: (2,) added to every path point to give machine coordinates.
-        comment_style: "prusaslicer" (;LAYER_CHANGE ;Z: ;HEIGHT: ;TYPE: ;WIDTH:) or "cura" (;LAYER: ;TYPE:).
+        comment_style: "prusaslicer" (;LAYER_CHANGE ;Z: ;HEIGHT: ;TYPE: ;WIDTH:) or "cura" (;LAYER: ;HEIGHT: ;TYPE:; ;HEIGHT: for our twin, Cura skips it).
         check_bounds: raise UserError when extrusions leave the bed or the top exceeds max_height.
         object_name: the part's name in the object labels (cancel object; see object_label_name).
     """
@@ -1235,8 +1235,9 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         em.line(";LAYER_CHANGE")
         em.line(f";Z:{fmt_num(z)}")
         em.line(f";HEIGHT:{fmt_num(h)}")
-    else:
+    else:  # Cura's readers skip ;HEIGHT:, ours (the twin) take it as the layer's and a tall bead's height
         em.line(f";LAYER:{li}")
+        em.line(f";HEIGHT:{fmt_num(h)}")
     em.reset_e()
     if r.retract_on_layer_change:
         em.retract()
@@ -1279,7 +1280,7 @@ def _emit_layer(em: _Emitter, li: int, lay: LayerPaths, row: list[_PreparedPath]
         # per mm, as wide as that stadium is at its height (its ;WIDTH:, after its ;HEIGHT:)
         bead_h = h if pp.height is None else pp.height
         scale = bead_h / h
-        if prusa and bead_h != last_height:
+        if bead_h != last_height:
             em.line(f";HEIGHT:{fmt_num(bead_h)}")
             last_height = bead_h
         if pp.widths is not None:

@@ -180,6 +180,24 @@ def test_the_twin_fills_a_tall_bead_down_through_the_layers_it_stands_for(block,
     assert on.filament_mm == pytest.approx(off.filament_mm, rel=0.02)  # the same material, laid in fewer beads
 
 
+def test_the_twin_reads_tall_beads_alike_in_cura_style_comments(block, tmp_path):
+    """Cura-style comments (;LAYER:n, no ;WIDTH:) still say a bead's height, so the twin (and with it
+    --summary's hole rows) sees a tall bead as tall, not as a 3× wider bead on a thin layer."""
+    from twin import read_gcode_file, reconstruct
+
+    profile = load_profile("prusa_mk3s", "pla", [])
+    volumes = []
+    for style in ("prusaslicer", "cura"):
+        result = make_gcode(block.oriented, block.table, profile, None, comment_style=style, progress=False, jobs=1)
+        assert ";HEIGHT:0.21" in result.text
+        path = tmp_path / f"{style}.gcode"
+        path.write_text(result.text)
+        solid = reconstruct(read_gcode_file(path))
+        mid = solid.layers_between(1.5, 2.5)
+        volumes.append(sum(solid.regions[i].area * solid.heights[i] for i in mid))
+    assert volumes[1] == pytest.approx(volumes[0], rel=0.01)
+
+
 def test_a_sloped_outer_wall_prints_every_layer_and_the_core_is_combined(cone):
     """The 45° wall's slices move 0.21 mm across a group: its perimeters print on every layer, as planned,
     and only the core inside them is combined (no tall bead within the perimeters' band of the group's
