@@ -351,11 +351,17 @@ class Rectilinear:
 @dataclass(frozen=True)
 class Monotonic:
     """Rectilinear lines printed in order across the surface (PrusaSlicer's monotonic fill): every
-    line after the one beside it, so no line is laid against an edge already printed on its other
-    side and the surface shows one sweep. Lines are sorted by lattice index, then along their line,
-    run alternately forwards and backwards, and joined where the straight link to the next one is at
-    most two pitches long and stays inside the region. The order of the returned lines is the print
-    order (the caller may reverse the whole sequence, never reorder it).
+    line after the ones beside it on its lower side, so no line is laid against an edge already
+    printed on its other side and the surface shows one sweep.
+
+    The lines are cut into *monotonic regions* (`_monotonic_chains`, PrusaSlicer's MonotonicRegion):
+    runs of segments on consecutive lattice lines where each overlaps just the one before it, so a
+    hole or a notch splits the sweep into a run on each side of it instead of zig-zagging across it.
+    A run's segments go alternately forwards and backwards, joined along the region's boundary where
+    that is at most MONOTONIC_MAX_LINK pitches long (as connect_zigzag links its zig-zags), else by a
+    straight link of at most two pitches inside the region. Runs come by their first line, then along it: every line still
+    follows its lower neighbours. The order of the returned lines is the print order (the caller may
+    reverse the whole sequence, never reorder it).
 
     Attributes:
         angle: line direction on even layers, degrees from +x.
@@ -373,24 +379,87 @@ class Monotonic:
         scan = _layer_scan(region, self.angle, self.alternate, layer_index, spacing)
         if len(scan.segments) == 0:
             return []
-        segments = scan.segments
-        direction = segments[0, 1] - segments[0, 0]
-        order = np.lexsort((segments[:, 0] @ direction, scan.lattice))
-        segments = segments[order].copy()
-        flip = np.arange(len(segments)) % 2 == 1
-        segments[flip] = segments[flip, ::-1]
-        gaps = segments[1:, 0] - segments[:-1, 1]
-        near = (np.hypot(*gaps.T) <= 2.0 * spacing) & (np.diff(scan.lattice[order]) == 1)
-        linked = np.zeros(len(segments) - 1, dtype=bool)
-        if near.any():
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tolerant = region.buffer(1e-6, join_style="mitre")
-            shapely.prepare(tolerant)
-            candidates = np.flatnonzero(near)
-            links = shapely.linestrings(np.stack([segments[candidates, 1], segments[candidates + 1, 0]], axis=1))
-            linked[candidates] = shapely.covers(tolerant, links)
-        breaks = np.flatnonzero(~linked) + 1
-        return [piece.reshape(-1, 2) for piece in np.split(segments, breaks)]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tolerant = region.buffer(1e-6, join_style="mitre")
+        shapely.prepare(tolerant)
+        out = []
+        for chain in _monotonic_chains(scan):
+            out.extend(_linked_run(scan, chain, tolerant, 2.0 * spacing, MONOTONIC_MAX_LINK * spacing))
+        return out
+
+
+#: a monotonic run's segments are joined along the region's boundary up to this many pitches: lines that
+#: meet the boundary at 14.5° or more (PrusaSlicer's own G-code links its monotonic lines 1.5 mm, 3.7 pitches,
+#: apart along a hexagon's side; on the shared parts 4 and 5 pitches gave the same G-code, 3 more gaps)
+MONOTONIC_MAX_LINK = 4.0
+
+
+def _monotonic_chains(scan: ScanLines) -> list[np.ndarray]:
+    """The scan's segments as runs (index arrays into scan.segments) on consecutive lattice lines, each
+    segment overlapping (along the lines) only its run's previous one on the line below and that one
+    only it; runs ordered by their first segment's line, then its position along the line."""
+    segments, lattice = scan.segments, scan.lattice
+    direction = segments[0, 1] - segments[0, 0]
+    direction = direction / max(float(np.hypot(*direction)), 1e-300)
+    ends = segments @ direction  # (n, 2) positions along the line (start ≤ end)
+    lo, hi = ends.min(axis=1), ends.max(axis=1)
+    order = np.lexsort((lo, lattice))
+    lo, hi, line = lo[order], hi[order], lattice[order].astype(np.float64)
+    # one sorted key per line and position, so the overlapping segments of the next line are a range
+    base, span = float(lo.min()), float(hi.max() - lo.min()) + 1.0
+    key_lo, key_hi = line * span + (lo - base), line * span + (hi - base)
+    first = np.searchsorted(key_hi, (line + 1) * span + (lo - base), side="right")
+    last = np.searchsorted(key_lo, (line + 1) * span + (hi - base), side="left") - 1
+    successors = np.maximum(last - first + 1, 0)
+    ranges = np.flatnonzero(successors > 0)
+    cover = np.zeros(len(order) + 1, dtype=np.int64)
+    np.add.at(cover, first[ranges], 1)
+    np.add.at(cover, last[ranges] + 1, -1)
+    predecessors = np.cumsum(cover[:-1])
+    nxt = np.full(len(order), -1)
+    one = ranges[successors[ranges] == 1]
+    one = one[predecessors[first[one]] == 1]
+    nxt[one] = first[one]
+    has_prev = np.zeros(len(order), dtype=bool)
+    has_prev[nxt[one]] = True
+    chains = []
+    for start in np.flatnonzero(~has_prev).tolist():
+        run = [start]
+        while nxt[run[-1]] >= 0:
+            run.append(int(nxt[run[-1]]))
+        chains.append(order[np.array(run)])
+    return chains
+
+
+def _linked_run(scan: ScanLines, run: np.ndarray, tolerant: BaseGeometry, max_straight: float,
+                max_boundary: float) -> list[np.ndarray]:
+    """The segments `run` (indices into scan.segments, one per consecutive line) run alternately forwards
+    and backwards, as polylines: two segments are one polyline where their facing ends are joined along
+    the ring both lie on (at most `max_boundary` mm) or by a straight link (at most `max_straight` mm)
+    that `tolerant` covers."""
+    pieces: list[list[np.ndarray]] = []
+    previous_end = None
+    for n, index in enumerate(run.tolist()):
+        seg = scan.segments[index]
+        start_side = 1 if n % 2 else 0  # odd segments of a run go backwards
+        start, end = seg[start_side], seg[1 - start_side]
+        link = None
+        if previous_end is not None:
+            last, last_side = previous_end
+            tail = scan.segments[last, last_side]
+            if scan.ring[last, last_side] == scan.ring[index, start_side]:
+                link = _boundary_path(scan.rings, int(scan.ring[last, last_side]), float(scan.arc[last, last_side]),
+                                      float(scan.arc[index, start_side]), tail, start, max_boundary)
+                link = None if link is None else list(link[1:-1])
+            if link is None and float(np.hypot(*(start - tail))) <= max_straight:
+                if tolerant.covers(shapely.linestrings(np.array([tail, start]))):
+                    link = []
+        if link is None:
+            pieces.append([start, end])
+        else:
+            pieces[-1].extend(link + [start, end])
+        previous_end = (index, 1 - start_side)
+    return [np.array(p) for p in pieces]
 
 
 def bridge_angle(region: BaseGeometry, anchors: BaseGeometry, spacing: float, step: float = 5.0) -> float:

@@ -697,20 +697,47 @@ def test_overhang_perimeter_on_a_60_degree_overhang(tmp_path):
     assert int(round(prof.speeds.external_perimeter * 60)) in feeds["External perimeter"]
 
 
-def test_top_surface_is_monotonic():
+def _printed_lines(paths, direction):
+    """The fill lines of `paths` in print order: each straight step at least 1 mm long along `direction`
+    (a unit (2,) vector), as (order, across, lo, hi): its position across the lines and its extent along
+    them, mm."""
+    normal = np.array([-direction[1], direction[0]])
+    rows = []
+    for p in paths:
+        for a, b in zip(p.points[:-1], p.points[1:]):
+            along = (b - a) @ direction
+            if abs(along) >= 1.0 and abs((b - a) @ normal) < 1e-6:
+                rows.append((len(rows), float(a @ normal), float(min(a @ direction, b @ direction)),
+                             float(max(a @ direction, b @ direction))))
+    return np.array(rows)
+
+
+def test_top_surface_is_monotonic_and_its_lines_are_linked_around_a_hole():
+    """PrusaSlicer's monotonic fill: every line prints after the lines beside it on one side that it
+    overlaps (a hole splits the sweep into a run on each side, printed one after the other), and the
+    lines of a run are linked along the boundary into one path, not laid one by one."""
     polys, tops, heights = uniform(box(0, 0, 20, 20).difference(Point(10, 10).buffer(3)), n=10)
     layers = plan_layers(polys, tops, heights, RegionParams())
     for layer in (layers[-1], layers[0]):
         kind = "top_solid_infill" if layer is layers[-1] else "solid_infill"
         lines = [p for p in paths_of(layer, kind) if not p.closed]
-        assert len(lines) > 3
         angle, length = _segment_angles(lines)
         main = math.radians(angle[np.argmax(length)])
-        normal = np.array([-math.sin(main), math.cos(main)])
-        # each path's position across the lines, in print order: never going back
-        across = [(p.points @ normal).mean() for p in lines]
-        steps = np.diff(across)
-        assert np.all(steps >= -1e-6) or np.all(steps <= 1e-6)
+        rows = _printed_lines(lines, np.array([math.cos(main), math.sin(main)]))
+        assert len(rows) > 30
+        across = np.unique(np.round(rows[:, 1], 3))
+        pitch = float(np.median(np.diff(across)))
+        order, pos, lo, hi = rows.T
+        # pairs of lines side by side (one pitch apart) that overlap along the lines
+        side = np.abs(np.abs(pos[:, None] - pos[None, :]) - pitch) < 1e-3
+        overlap = (np.minimum(hi[:, None], hi[None, :]) - np.maximum(lo[:, None], lo[None, :])) > 1e-3
+        i, j = np.nonzero(side & overlap & (pos[:, None] < pos[None, :]))
+        assert len(i) > 20
+        later = order[j] > order[i]
+        assert later.all() or not later.any(), f"{kind}: the sweep goes back on {min(later.sum(), (~later).sum())} pairs"
+        # the lines around the hole: one run below, one on each side, one above (and the few the hole's
+        # tangents split off), each linked into one path
+        assert len(lines) <= 8, f"{kind}: {len(lines)} paths for {len(rows)} lines"
 
 
 def test_narrow_solid_ring_is_concentric():
