@@ -390,14 +390,16 @@ class Monotonic:
 
 #: a monotonic run's segments are joined along the region's boundary up to this many pitches: lines that
 #: meet the boundary at 14.5° or more (PrusaSlicer's own G-code links its monotonic lines 1.5 mm, 3.7 pitches,
-#: apart along a hexagon's side; on the shared parts 4 and 5 pitches gave the same G-code, 3 more gaps)
+#: apart along a hexagon's side; on the shared parts 4, 5 and 7 pitches gave the same gaps, 3 more)
 MONOTONIC_MAX_LINK = 4.0
 
 
 def _monotonic_chains(scan: ScanLines) -> list[np.ndarray]:
     """The scan's segments as runs (index arrays into scan.segments) on consecutive lattice lines, each
     segment overlapping (along the lines) only its run's previous one on the line below and that one
-    only it; runs ordered by their first segment's line, then its position along the line."""
+    only it; runs ordered by their first segment's line, then its position along the line. A run that
+    starts on the line after the previous run's last segment, beside it, continues that run (as
+    PrusaSlicer links a monotonic region to the next one it overlaps)."""
     segments, lattice = scan.segments, scan.lattice
     direction = segments[0, 1] - segments[0, 0]
     direction = direction / max(float(np.hypot(*direction)), 1e-300)
@@ -422,13 +424,17 @@ def _monotonic_chains(scan: ScanLines) -> list[np.ndarray]:
     nxt[one] = first[one]
     has_prev = np.zeros(len(order), dtype=bool)
     has_prev[nxt[one]] = True
-    chains = []
+    chains: list[list[int]] = []
     for start in np.flatnonzero(~has_prev).tolist():
         run = [start]
         while nxt[run[-1]] >= 0:
             run.append(int(nxt[run[-1]]))
-        chains.append(order[np.array(run)])
-    return chains
+        last = chains[-1][-1] if chains else -1
+        if last >= 0 and line[start] == line[last] + 1 and lo[start] < hi[last] and hi[start] > lo[last]:
+            chains[-1].extend(run)  # the next run starts beside where this one ends: one sweep on, linkable
+        else:
+            chains.append(run)
+    return [order[np.array(run)] for run in chains]
 
 
 def _linked_run(scan: ScanLines, run: np.ndarray, tolerant: BaseGeometry, max_straight: float,
