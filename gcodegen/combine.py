@@ -211,15 +211,18 @@ def combined_group(group: list[LayerPaths], zone: BaseGeometry, grow: float = 0.
     out, combined = [], False
     for lay in group:
         kept = []
-        for path, where in zip(lay.paths, _where(lay.paths, zone)):
-            if where == _IN or path.kind not in MAY_COMBINE:
+        where = _where(lay.paths, zone)
+        across = [path for path, w in zip(lay.paths, where) if w == _ACROSS and path.kind in MAY_COMBINE]
+        split = iter(split_all_at_zone(across, zone))
+        for path, w in zip(lay.paths, where):
+            if w == _IN or path.kind not in MAY_COMBINE:
                 kept.append(path)
-            elif where == _OUT:
+            elif w == _OUT:
                 if lay is top:
                     kept.append(replace(path, height=tall))
                 combined = True
             else:
-                for piece, near in split_at_zone(path, zone):
+                for piece, near in next(split):
                     if near:
                         kept.append(piece)
                     elif lay is top:
@@ -290,45 +293,82 @@ def split_at_zone(path: Path, zone: BaseGeometry) -> list[tuple[Path, bool]]:
     """`path` cut into open pieces along its course, each (piece, meets the zone): its segments, cut at most
     SPLIT_STEP long (widths interpolated), grouped in runs of the same answer. A loop's pieces start where a
     run does. A path that is all one answer comes back whole."""
+    return split_all_at_zone([path], zone)[0]
+
+
+def split_all_at_zone(paths: list[Path], zone: BaseGeometry) -> list[list[tuple[Path, bool]]]:
+    """`split_at_zone` of each of `paths`, the zone asked once for all of their segments and once for all
+    of their cut segments' probe points."""
+    if not paths:
+        return []
+    dense_paths = [_dense_course(path) for path in paths]
+    starts = np.cumsum([0] + [len(d[0]) - 1 for d in dense_paths])
+    ends = np.concatenate([d[0][:-1] for d in dense_paths])
+    meets_all = shapely.intersects(shapely.linestrings(np.stack([ends, np.concatenate([d[0][1:] for d in dense_paths])],
+                                                                axis=1)), zone)
+    cut = [_cut_course(pts, widths, meets_all[a:b]) for (pts, widths), a, b in zip(dense_paths, starts[:-1], starts[1:])]
+    # a cut segment (≤ SPLIT_STEP) meets the zone where one of its ends or its middle lies in it (a zone's
+    # corner thinner than that between them is missed: a bead's worth, harmless); points are cheap to test
+    probes = np.concatenate([c[4] for c in cut])
+    inside = shapely.contains_xy(zone, probes[:, 0], probes[:, 1])
+    out, at = [], 0
+    for path, (dense, dense_w, original, check, probe) in zip(paths, cut):
+        near = np.zeros(len(dense) - 1, dtype=bool)
+        near[check] = inside[at : at + len(probe)].reshape(3, -1).any(axis=0)
+        at += len(probe)
+        out.append(_pieces(path, dense, dense_w, original, near))
+    return out
+
+
+def _dense_course(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """(points (N, 2), widths (N,) or None) along `path`, a loop's first point repeated at its end."""
     pts = np.asarray(path.points, dtype=np.float64).reshape(-1, 2)
     widths = None if path.widths is None else np.asarray(path.widths, dtype=np.float64).reshape(-1)
     if path.closed:
-        pts = np.vstack([pts, pts[:1]])
-        widths = None if widths is None else np.r_[widths, widths[:1]]
+        pts = np.concatenate([pts, pts[:1]])
+        widths = None if widths is None else np.concatenate([widths, widths[:1]])
+    return pts, widths
+
+
+def _cut_course(pts: np.ndarray, widths: np.ndarray | None, meets: np.ndarray):
+    """The course `pts` (N, 2) with the segments that `meets` (N − 1,) the zone cut at most SPLIT_STEP long:
+    (dense points (M, 2), their widths or None, (M,) which are the path's own points, the cut segments to test
+    (K,) and their probe points (3K, 2): starts, ends, middles)."""
     seg = np.hypot(*np.diff(pts, axis=0).T)
-    # only the segments that meet the zone are cut short (the others are one run piece each)
-    meets = shapely.intersects(shapely.linestrings(np.stack([pts[:-1], pts[1:]], axis=1)), zone)
     cuts = np.where(meets, np.maximum(1, np.ceil(seg / SPLIT_STEP)), 1).astype(np.int64)
     # the dense points: each segment's start and its cuts, then the last point
     first_cut = np.cumsum(cuts) - cuts
-    t = np.r_[(np.arange(int(cuts.sum())) - np.repeat(first_cut, cuts)) / np.repeat(cuts, cuts), 1.0]
-    base = np.r_[np.repeat(np.arange(len(seg)), cuts), len(seg) - 1]
-    dense = pts[base] + (pts[np.minimum(base + 1, len(pts) - 1)] - pts[base]) * t[:, None]
-    dense_w = None if widths is None else widths[base] + (widths[np.minimum(base + 1, len(pts) - 1)] - widths[base]) * t
+    t = np.append((np.arange(int(cuts.sum())) - np.repeat(first_cut, cuts)) / np.repeat(cuts, cuts), 1.0)
+    base = np.append(np.repeat(np.arange(len(seg)), cuts), len(seg) - 1)
+    after = np.minimum(base + 1, len(pts) - 1)
+    dense = pts[base] + (pts[after] - pts[base]) * t[:, None]
+    dense_w = None if widths is None else widths[base] + (widths[after] - widths[base]) * t
     original = t == 0.0  # the path's own points (the cuts between them are dropped again where no run ends)
     original[-1] = True
-    # a cut segment (≤ SPLIT_STEP) meets the zone where one of its ends or its middle lies in it (a zone's
-    # corner thinner than that between them is missed: a bead's worth, harmless); points are cheap to test
-    near = np.zeros(len(dense) - 1, dtype=bool)
     check = np.flatnonzero(np.repeat(meets, cuts))
     probes = np.concatenate([dense[check], dense[check + 1], 0.5 * (dense[check] + dense[check + 1])])
-    inside = shapely.contains_xy(zone, probes[:, 0], probes[:, 1]).reshape(3, -1)
-    near[check] = inside.any(axis=0)
+    return dense, dense_w, original, check, probes
+
+
+def _pieces(path: Path, dense: np.ndarray, dense_w: np.ndarray | None, original: np.ndarray,
+            near: np.ndarray) -> list[tuple[Path, bool]]:
+    """`path` as its runs of cut segments (`near`: (M − 1,) each meets the zone) of the same answer."""
     if near.all() or not near.any():
         return [(path, bool(near[0]))]
     if path.closed:  # start at a run's first segment so that no run is cut by the seam
         n = len(near)
         order = (np.arange(n) + int(np.flatnonzero(near != np.roll(near, 1))[0])) % n
         near = near[order]
-        dense = np.vstack([dense[:-1][order], dense[:-1][order[:1]]])
-        original = np.r_[original[:-1][order], True]
-        dense_w = None if dense_w is None else np.r_[dense_w[:-1][order], dense_w[:-1][order[:1]]]
-    bounds = np.r_[0, np.flatnonzero(np.diff(near.astype(np.int8))) + 1, len(near)]
+        dense = np.concatenate([dense[:-1][order], dense[:-1][order[:1]]])
+        original = np.append(original[:-1][order], True)
+        dense_w = None if dense_w is None else np.concatenate([dense_w[:-1][order], dense_w[:-1][order[:1]]])
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(near.astype(np.int8))) + 1, [len(near)]]).tolist()
     out = []
-    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-        keep = a + np.flatnonzero(original[a : b + 1])
-        keep = np.unique(np.r_[a, keep, b])
-        piece_w = None if dense_w is None else dense_w[keep].copy()
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        kept = original[a : b + 1].copy()
+        kept[0] = kept[-1] = True
+        keep = a + np.flatnonzero(kept)
+        piece_w = None if dense_w is None else dense_w[keep]
         width = path.width if piece_w is None else float(piece_w.mean())
-        out.append((replace(path, points=dense[keep].copy(), closed=False, widths=piece_w, width=width), bool(near[a])))
+        out.append((replace(path, points=dense[keep], closed=False, widths=piece_w, width=width), bool(near[a])))
     return out
