@@ -301,12 +301,12 @@ def split_all_at_zone(paths: list[Path], zone: BaseGeometry) -> list[list[tuple[
     of their cut segments' probe points."""
     if not paths:
         return []
-    dense_paths = [_dense_course(path) for path in paths]
-    starts = np.cumsum([0] + [len(d[0]) - 1 for d in dense_paths])
-    ends = np.concatenate([d[0][:-1] for d in dense_paths])
-    meets_all = shapely.intersects(shapely.linestrings(np.stack([ends, np.concatenate([d[0][1:] for d in dense_paths])],
-                                                                axis=1)), zone)
-    cut = [_cut_course(pts, widths, meets_all[a:b]) for (pts, widths), a, b in zip(dense_paths, starts[:-1], starts[1:])]
+    courses = [_course(path) for path in paths]
+    offsets = np.cumsum([0] + [len(pts) - 1 for pts, _ in courses])  # path k's segments: offsets[k]..offsets[k + 1]
+    segments = np.stack([np.concatenate([pts[:-1] for pts, _ in courses]),
+                         np.concatenate([pts[1:] for pts, _ in courses])], axis=1)
+    meets_all = shapely.intersects(shapely.linestrings(segments), zone)
+    cut = [_cut_course(pts, widths, meets_all[a:b]) for (pts, widths), a, b in zip(courses, offsets[:-1], offsets[1:])]
     # a cut segment (≤ SPLIT_STEP) meets the zone where one of its ends or its middle lies in it (a zone's
     # corner thinner than that between them is missed: a bead's worth, harmless); points are cheap to test
     probes = np.concatenate([c[4] for c in cut])
@@ -320,7 +320,7 @@ def split_all_at_zone(paths: list[Path], zone: BaseGeometry) -> list[list[tuple[
     return out
 
 
-def _dense_course(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _course(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(points (N, 2), widths (N,) or None) along `path`, a loop's first point repeated at its end."""
     pts = np.asarray(path.points, dtype=np.float64).reshape(-1, 2)
     widths = None if path.widths is None else np.asarray(path.widths, dtype=np.float64).reshape(-1)

@@ -359,8 +359,8 @@ class Monotonic:
     hole or a notch splits the sweep into a run on each side of it instead of zig-zagging across it.
     A run's segments go alternately forwards and backwards, joined along the region's boundary where
     that is at most MONOTONIC_MAX_LINK pitches long (as connect_zigzag links its zig-zags), else by a
-    straight link of at most two pitches inside the region. Runs come by their first line, then along it: every line still
-    follows its lower neighbours. The order of the returned lines is the print order (the caller may
+    straight link of at most two pitches inside the region. Runs come by their first line, then along
+    it: every line still follows its lower neighbours. The order of the returned lines is the print order (the caller may
     reverse the whole sequence, never reorder it).
 
     Attributes:
@@ -429,8 +429,8 @@ def _monotonic_chains(scan: ScanLines) -> list[np.ndarray]:
         run = [start]
         while nxt[run[-1]] >= 0:
             run.append(int(nxt[run[-1]]))
-        last = chains[-1][-1] if chains else -1
-        if last >= 0 and line[start] == line[last] + 1 and lo[start] < hi[last] and hi[start] > lo[last]:
+        before = chains[-1][-1] if chains else -1  # the previous run's last segment
+        if before >= 0 and line[start] == line[before] + 1 and lo[start] < hi[before] and hi[start] > lo[before]:
             chains[-1].extend(run)  # the next run starts beside where this one ends: one sweep on, linkable
         else:
             chains.append(run)
