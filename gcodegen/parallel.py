@@ -10,7 +10,9 @@ Workers never outlive the command: on Linux each asks the kernel for SIGKILL whe
 the parent is already gone (the race between fork and prctl). They ignore SIGINT: Ctrl-C reaches the
 whole foreground process group, and only the parent should answer it (one line, no tracebacks from
 every worker); the parent then kills them. SIGINT is blocked while the workers are forked, so a Ctrl-C
-that lands between a worker's fork and its initializer waits, and the worker discards it.
+that lands between a worker's fork and its initializer waits, and the worker discards it. While a pool
+lives, a Ctrl-C is also remembered and raised again at the next chunk (`_ctrl_c_remembered`): Python
+swallows one that lands in a weakref callback.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from concurrent.futures import ProcessPoolExecutor
@@ -77,21 +80,50 @@ def imap_chunks(func: Callable[[Any, int, int], Any], shared: Any, chunks: Seque
         return
     _SHARED = (func, shared)
     finished = False
+    with _ctrl_c_remembered() as interrupted:
+        try:
+            with _sigint_blocked():  # the pool forks its workers on the first submit
+                futures = [pool.submit(_run_chunk, chunk) for chunk in chunks]
+            for future in futures:  # not pool.map: on an early exit it cancels the chunks (see below)
+                result = future.result()
+                if interrupted():
+                    raise KeyboardInterrupt
+                yield result
+            finished = True
+        except BrokenProcessPool:
+            raise UserError("a worker process died (out of memory?); try STL2GCODE_JOBS=1") from None
+        finally:
+            if not finished:  # an error, Ctrl-C or a consumer that stopped early: running chunks are not waited for
+                _kill_workers(pool)  # the pool sees it broken and fails the chunks not done; none start again
+            # nothing cancelled: a cancelled chunk that the broken pool then fails, or that a worker finished
+            # before the kill, crashes the pool's manager thread (InvalidStateError), which can hang the exit
+            pool.shutdown(wait=True)
+            _SHARED = None
+
+
+@contextmanager
+def _ctrl_c_remembered() -> Iterator[Callable[[], bool]]:
+    """Inside the block (in the main thread) a Ctrl-C raises KeyboardInterrupt as always and is also
+    remembered; the block gets a function saying whether one came, and one that came is raised again
+    when the block ends without an exception. Python swallows an exception raised while it runs a
+    weakref callback or a __del__ ("Exception ignored in"), and the pools' objects have both: without
+    this, such a Ctrl-C was lost and the command ran on."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    came = []
+
+    def on_sigint(signum, frame):
+        came.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
-        with _sigint_blocked():  # the pool forks its workers on the first submit
-            futures = [pool.submit(_run_chunk, chunk) for chunk in chunks]
-        for future in futures:  # not pool.map: on an early exit it cancels the chunks (see below)
-            yield future.result()
-        finished = True
-    except BrokenProcessPool:
-        raise UserError("a worker process died (out of memory?); try STL2GCODE_JOBS=1") from None
+        yield lambda: bool(came)
     finally:
-        if not finished:  # an error, Ctrl-C or a consumer that stopped early: running chunks are not waited for
-            _kill_workers(pool)  # the pool sees it broken and fails the chunks not done; none start again
-        # nothing cancelled: a cancelled chunk that the broken pool then fails, or that a worker finished
-        # before the kill, crashes the pool's manager thread (InvalidStateError), which can hang the exit
-        pool.shutdown(wait=True)
-        _SHARED = None
+        signal.signal(signal.SIGINT, previous)
+    if came:
+        raise KeyboardInterrupt
 
 
 def _fork_pool(jobs: int) -> ProcessPoolExecutor | None:
